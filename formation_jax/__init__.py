@@ -1,0 +1,44 @@
+"""formation-jax: differentiable 6DOF leader-follower spacecraft formation simulation in JAX.
+
+Float64: the package needs ``jax.config.update("jax_enable_x64", True)`` (or ``JAX_ENABLE_X64=1``)
+before use; :func:`load_scenario` and :func:`simulate` refuse to run in float32 with an error that says
+so. The ``formation-jax`` command enables it itself.
+"""
+
+import importlib.metadata
+
+from . import _orbit as orbit
+from . import _perturbations as perturbations
+from . import _quaternion as quaternion
+from ._dynamics import FormationState as FormationState
+from ._dynamics import ModelParams as ModelParams
+from ._dynamics import formation_vector_field as formation_vector_field
+from ._dynamics import initial_state as initial_state
+from ._model import C_6dof as C_6dof
+from ._model import D_6dof as D_6dof
+from ._model import Lambda as Lambda
+from ._model import M_f as M_f
+from ._model import model_6dof as model_6dof
+from ._model import n_6dof as n_6dof
+from ._rotation import C_r as C_r
+from ._rotation import n_r as n_r
+from ._scenario import Followers as Followers
+from ._scenario import Leader as Leader
+from ._scenario import Orbit as Orbit
+from ._scenario import Perturbations as Perturbations
+from ._scenario import Scenario as Scenario
+from ._scenario import ScenarioError as ScenarioError
+from ._scenario import Simulation as Simulation
+from ._scenario import load_scenario as load_scenario
+from ._scenario import scenario_from_dict as scenario_from_dict
+from ._simulate import simulate as simulate
+from ._trajectory import Trajectory as Trajectory
+from ._trajectory import read_csv as read_csv
+from ._translation import C_t as C_t
+from ._translation import D_t as D_t
+from ._translation import n_t as n_t
+
+try:
+    __version__ = importlib.metadata.version("formation-jax")
+except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source tree without install
+    __version__ = "0.0.0"

@@ -1,0 +1,451 @@
+r"""Scenarios: the equinox pytree that every simulation starts from, and its TOML loader.
+
+Data flows one way: scenario file -> :class:`Scenario` -> vector field -> diffrax -> :class:`Trajectory`.
+The file format is ``shared/spec/scenario.md``. Every structural and value check happens here, in Python,
+before anything is traced, and each error names the file and the key. Floating-point leaves are JAX
+arrays (differentiable, vmappable); counts and mode names are static fields.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from importlib import resources
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._constants import R_EARTH
+from ._perturbations.atmosphere import ATMOSPHERES
+
+ATTITUDE_MODES = ("free", "lvlh")
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dictionary that cannot be simulated; the message names the file and key."""
+
+
+class Orbit(eqx.Module):
+    """The leader's Keplerian orbit at t = 0 (SI units, radians)."""
+
+    semi_major_axis_m: Float[Array, ""]
+    eccentricity: Float[Array, ""]
+    inclination_rad: Float[Array, ""]
+    raan_rad: Float[Array, ""]
+    arg_perigee_rad: Float[Array, ""]
+    true_anomaly_rad: Float[Array, ""]
+
+
+class Leader(eqx.Module):
+    """The leader spacecraft. ``attitude`` is $q_{l,lb}$ and ``angular_velocity_rad_s`` is
+    $\\omega^{lb}_{l,lb}$, both at t = 0."""
+
+    mass_kg: Float[Array, ""]
+    inertia_kg_m2: Float[Array, "3 3"]
+    attitude: Float[Array, 4]
+    angular_velocity_rad_s: Float[Array, 3]
+    attitude_mode: str = eqx.field(static=True, default="free")
+
+
+class Followers(eqx.Module):
+    """All followers, stacked along a leading follower axis of length ``n``.
+
+    ``position_m``, ``velocity_m_s``: $p$ and $\\dot p$ in LVLH; ``attitude``: $q_{lb,fb}$;
+    ``angular_velocity_rad_s``: $\\omega^{fb}_{lb,fb}$ (all at t = 0). Open-loop inputs:
+    ``constant_force_lvlh_N`` (LVLH components) and ``constant_torque_body_Nm`` (follower body).
+    """
+
+    mass_kg: Float[Array, " n"]
+    inertia_kg_m2: Float[Array, "n 3 3"]
+    drag_area_m2: Float[Array, " n"]
+    constant_force_lvlh_N: Float[Array, "n 3"]
+    constant_torque_body_Nm: Float[Array, "n 3"]
+    position_m: Float[Array, "n 3"]
+    velocity_m_s: Float[Array, "n 3"]
+    attitude: Float[Array, "n 4"]
+    angular_velocity_rad_s: Float[Array, "n 3"]
+
+    @property
+    def count(self) -> int:
+        return self.mass_kg.shape[-1]
+
+
+class Perturbations(eqx.Module):
+    """Perturbations on the followers (the leader is Keplerian). ``gravity_gradient`` is an extension
+    of the file format: gravity-gradient torque on each follower (default off)."""
+
+    drag_coefficient: Float[Array, ""]
+    j2: bool = eqx.field(static=True, default=True)
+    drag: bool = eqx.field(static=True, default=True)
+    atmosphere: str = eqx.field(static=True, default="exponential")
+    gravity_gradient: bool = eqx.field(static=True, default=False)
+
+
+class Simulation(eqx.Module):
+    """Horizon, output grid and tolerances. Outputs at $0, \\Delta t, 2\\Delta t, \\dots \\le$ duration;
+    their count ``num_outputs`` is static (fixed when the scenario is built)."""
+
+    duration_s: Float[Array, ""]
+    output_step_s: Float[Array, ""]
+    rtol: float = eqx.field(static=True, default=1e-10)
+    atol: float = eqx.field(static=True, default=1e-10)
+    num_outputs: int = eqx.field(static=True, default=0)
+    max_steps: int = eqx.field(static=True, default=200_000)
+
+
+class Scenario(eqx.Module):
+    """A whole formation problem: one leader, its followers, perturbations and the simulation setup."""
+
+    orbit: Orbit
+    leader: Leader
+    followers: Followers
+    perturbations: Perturbations
+    simulation: Simulation
+
+
+# ----------------------------------------------------------------------------------------------
+# The file schema: every key, its default and its kind. Unknown keys are rejected.
+
+_Q_ID = [1.0, 0.0, 0.0, 0.0]
+_J_SEED = [[0.06, 0.0, 0.0], [0.0, 0.06, 0.0], [0.0, 0.0, 0.003]]
+
+SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
+    "orbit": {
+        "perigee_altitude_km": ("number", None),
+        "semi_major_axis_km": ("number", None),
+        "eccentricity": ("number", 0.2),
+        "inclination_deg": ("number", 10.0),
+        "raan_deg": ("number", 0.0),
+        "arg_perigee_deg": ("number", 0.0),
+        "true_anomaly_deg": ("number", 0.0),
+    },
+    "leader": {
+        "mass_kg": ("number", 100.0),
+        "inertia_kg_m2": ("matrix3", _J_SEED),
+        "attitude": ("vector4", _Q_ID),
+        "angular_velocity_rad_s": ("vector3", [0.0, 0.0, 0.0]),
+        "attitude_mode": ("string", "free"),
+    },
+    "followers": {
+        "mass_kg": ("number", 100.0),
+        "inertia_kg_m2": ("matrix3", _J_SEED),
+        "drag_area_m2": ("number", 1.0),
+        "constant_force_lvlh_N": ("vector3", [0.0, 0.0, 0.0]),
+        "constant_torque_body_Nm": ("vector3", [0.0, 0.0, 0.0]),
+        "initial": ("table", None),
+    },
+    "followers.initial": {
+        "position_m": ("vector3", [0.0, -10.0, 0.0]),
+        "velocity_m_s": ("vector3", [0.0, 0.0, 0.0]),
+        "attitude": ("vector4", _Q_ID),
+        "angular_velocity_rad_s": ("vector3", [0.0, 0.0, 0.0]),
+    },
+    "perturbations": {
+        "j2": ("bool", True),
+        "drag": ("bool", True),
+        "drag_coefficient": ("number", 2.2),
+        "atmosphere": ("string", "exponential"),
+        "gravity_gradient": ("bool", False),
+    },
+    "simulation": {
+        "duration_s": ("number", 7500.0),
+        "output_step_s": ("number", 60.0),
+        "rtol": ("number", 1e-10),
+        "atol": ("number", 1e-10),
+        "max_steps": ("integer", 200_000),
+    },
+}
+TOP_LEVEL = ("orbit", "leader", "followers", "perturbations", "simulation")
+"""Top-level tables; later features (control, tuning, Monte Carlo) register theirs in EXTRA_SECTIONS."""
+EXTRA_SECTIONS: dict[str, Any] = {}
+
+SEED_SCENARIO = "seed_scenario.toml"
+
+
+class _Ctx:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: {key}: {msg}")
+
+
+def _finite_number(ctx: _Ctx, key: str, x: Any) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise ctx.fail(key, f"expected a number, got {x!r}")
+    x = float(x)
+    if not math.isfinite(x):
+        raise ctx.fail(key, f"must be finite, got {x!r}")
+    return x
+
+
+def _vector(ctx: _Ctx, key: str, x: Any, n: int) -> list[float]:
+    if not isinstance(x, list):
+        raise ctx.fail(key, f"expected a list of {n} numbers, got {x!r}")
+    if len(x) != n:
+        raise ctx.fail(key, f"expected {n} numbers, got {len(x)}")
+    return [_finite_number(ctx, f"{key}[{i}]", xi) for i, xi in enumerate(x)]
+
+
+def _convert(ctx: _Ctx, key: str, kind: str, x: Any):
+    if kind == "number":
+        return _finite_number(ctx, key, x)
+    if kind == "integer":
+        if isinstance(x, bool) or not isinstance(x, int):
+            raise ctx.fail(key, f"expected an integer, got {x!r}")
+        return x
+    if kind == "vector3":
+        return _vector(ctx, key, x, 3)
+    if kind == "vector4":
+        return _vector(ctx, key, x, 4)
+    if kind == "matrix3":
+        if not isinstance(x, list) or len(x) != 3:
+            raise ctx.fail(key, f"expected a 3 x 3 matrix (3 rows of 3 numbers), got {x!r}")
+        return [_vector(ctx, f"{key}[{i}]", row, 3) for i, row in enumerate(x)]
+    if kind == "bool":
+        if not isinstance(x, bool):
+            raise ctx.fail(key, f"expected true or false, got {x!r}")
+        return x
+    if kind == "string":
+        if not isinstance(x, str):
+            raise ctx.fail(key, f"expected a string, got {x!r}")
+        return x
+    if kind == "table":
+        if not isinstance(x, dict):
+            raise ctx.fail(key, f"expected a table, got {x!r}")
+        return x
+    raise AssertionError(kind)
+
+
+def _read_table(ctx: _Ctx, prefix: str, table: Any, schema_key: str) -> dict[str, Any]:
+    """Apply defaults, reject unknown keys, convert and type-check every value."""
+    if not isinstance(table, dict):
+        raise ctx.fail(prefix, f"expected a table, got {table!r}")
+    schema = SCHEMA[schema_key]
+    unknown = [k for k in table if k not in schema]
+    if unknown:
+        raise ctx.fail(
+            f"{prefix}.{unknown[0]}",
+            f"unknown key (known keys in [{prefix.split('[')[0]}]: {', '.join(schema)})",
+        )
+    out = {}
+    for k, (kind, default) in schema.items():
+        if k in table:
+            out[k] = _convert(ctx, f"{prefix}.{k}", kind, table[k])
+        else:
+            out[k] = default
+    return out
+
+
+def _check_inertia(ctx: _Ctx, key: str, J: list[list[float]]) -> np.ndarray:
+    J = np.asarray(J, dtype=np.float64)
+    scale = np.max(np.abs(J))
+    if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(scale, 1e-300)):
+        raise ctx.fail(key, "inertia matrix is not symmetric")
+    eig = np.linalg.eigvalsh(J)
+    if eig[0] <= 0.0:
+        raise ctx.fail(key, f"inertia matrix is not positive definite (eigenvalues {eig.tolist()})")
+    j1, j2, j3 = eig
+    if j1 + j2 < j3 * (1.0 - 1e-12):
+        raise ctx.fail(
+            key,
+            "principal moments break the triangle inequality (J1 + J2 >= J3 and permutations): "
+            f"{eig.tolist()}",
+        )
+    return J
+
+
+def _check_unit(ctx: _Ctx, key: str, q: list[float]) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > 1e-6:
+        raise ctx.fail(key, f"attitude quaternion is not unit (norm {norm:.9g}; |norm - 1| > 1e-6)")
+    return q / norm
+
+
+def _positive(ctx: _Ctx, key: str, x: float, *, strict: bool = True) -> float:
+    if strict and not x > 0.0:
+        raise ctx.fail(key, f"must be > 0, got {x!r}")
+    if not strict and x < 0.0:
+        raise ctx.fail(key, f"must be >= 0, got {x!r}")
+    return x
+
+
+def num_outputs(duration_s: float, output_step_s: float) -> int:
+    """Number of output times $0, \\Delta t, \\dots \\le T$ (a step that lands on T within 1e-9 counts)."""
+    return int(math.floor(duration_s / output_step_s * (1.0 + 1e-12) + 1e-9)) + 1
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate a parsed scenario file (a dict as ``tomllib`` gives) and build the :class:`Scenario`.
+
+    Raises:
+        ScenarioError: naming ``source`` and the offending key.
+    """
+    ctx = _Ctx(source)
+    if not isinstance(data, dict):
+        raise ctx.fail("<top>", "expected a table")
+    known = set(TOP_LEVEL) | set(EXTRA_SECTIONS)
+    for k in data:
+        if k not in known:
+            raise ctx.fail(k, f"unknown section (known sections: {', '.join(sorted(known))})")
+
+    # ---- orbit
+    o = _read_table(ctx, "orbit", data.get("orbit", {}), "orbit")
+    e = o["eccentricity"]
+    if not 0.0 <= e < 1.0:
+        raise ctx.fail("orbit.eccentricity", f"must satisfy 0 <= e < 1, got {e!r}")
+    if o["perigee_altitude_km"] is not None and o["semi_major_axis_km"] is not None:
+        raise ctx.fail("orbit", "give exactly one of perigee_altitude_km and semi_major_axis_km")
+    if o["semi_major_axis_km"] is not None:
+        a = o["semi_major_axis_km"] * 1e3
+        if not a > 0.0:
+            raise ctx.fail("orbit.semi_major_axis_km", f"must be > 0, got {o['semi_major_axis_km']!r}")
+        rp = a * (1.0 - e)
+        perigee_key = "orbit.semi_major_axis_km"
+    else:
+        hp = 250.0 if o["perigee_altitude_km"] is None else o["perigee_altitude_km"]
+        rp = R_EARTH + hp * 1e3
+        a = rp / (1.0 - e)
+        perigee_key = "orbit.perigee_altitude_km"
+    if not rp > R_EARTH:
+        raise ctx.fail(
+            perigee_key,
+            f"perigee is below the Earth's surface (perigee altitude {(rp - R_EARTH) / 1e3:.3f} km)",
+        )
+    deg = math.pi / 180.0
+    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    orbit = Orbit(
+        semi_major_axis_m=f64(a),
+        eccentricity=f64(e),
+        inclination_rad=f64(o["inclination_deg"] * deg),
+        raan_rad=f64(o["raan_deg"] * deg),
+        arg_perigee_rad=f64(o["arg_perigee_deg"] * deg),
+        true_anomaly_rad=f64(o["true_anomaly_deg"] * deg),
+    )
+
+    # ---- leader
+    lt = _read_table(ctx, "leader", data.get("leader", {}), "leader")
+    mode = lt["attitude_mode"]
+    if mode not in ATTITUDE_MODES:
+        raise ctx.fail("leader.attitude_mode", f"unknown mode {mode!r} (known: {', '.join(ATTITUDE_MODES)})")
+    if mode == "lvlh" and any(w != 0.0 for w in lt["angular_velocity_rad_s"]):
+        raise ctx.fail(
+            "leader.angular_velocity_rad_s",
+            'must be zero with attitude_mode = "lvlh" (the leader is held fixed relative to LVLH)',
+        )
+    leader = Leader(
+        mass_kg=f64(_positive(ctx, "leader.mass_kg", lt["mass_kg"])),
+        inertia_kg_m2=f64(_check_inertia(ctx, "leader.inertia_kg_m2", lt["inertia_kg_m2"])),
+        attitude=f64(_check_unit(ctx, "leader.attitude", lt["attitude"])),
+        angular_velocity_rad_s=f64(lt["angular_velocity_rad_s"]),
+        attitude_mode=mode,
+    )
+
+    # ---- followers
+    fl = data.get("followers")
+    if fl is None or (isinstance(fl, list) and len(fl) == 0):
+        raise ctx.fail("followers", "at least one [[followers]] table is required")
+    if not isinstance(fl, list):
+        raise ctx.fail("followers", "expected an array of tables ([[followers]])")
+    cols: dict[str, list] = {k: [] for k in Followers.__dataclass_fields__}
+    for i, ft in enumerate(fl):
+        pre = f"followers[{i}]"
+        f = _read_table(ctx, pre, ft, "followers")
+        init = _read_table(ctx, f"{pre}.initial", f["initial"] or {}, "followers.initial")
+        cols["mass_kg"].append(_positive(ctx, f"{pre}.mass_kg", f["mass_kg"]))
+        cols["inertia_kg_m2"].append(_check_inertia(ctx, f"{pre}.inertia_kg_m2", f["inertia_kg_m2"]))
+        cols["drag_area_m2"].append(
+            _positive(ctx, f"{pre}.drag_area_m2", f["drag_area_m2"], strict=False))
+        cols["constant_force_lvlh_N"].append(f["constant_force_lvlh_N"])
+        cols["constant_torque_body_Nm"].append(f["constant_torque_body_Nm"])
+        cols["position_m"].append(init["position_m"])
+        cols["velocity_m_s"].append(init["velocity_m_s"])
+        cols["attitude"].append(_check_unit(ctx, f"{pre}.initial.attitude", init["attitude"]))
+        cols["angular_velocity_rad_s"].append(init["angular_velocity_rad_s"])
+    followers = Followers(**{k: f64(np.asarray(v, dtype=np.float64)) for k, v in cols.items()})
+
+    # ---- perturbations
+    pt = _read_table(ctx, "perturbations", data.get("perturbations", {}), "perturbations")
+    if pt["atmosphere"] not in ATMOSPHERES:
+        raise ctx.fail(
+            "perturbations.atmosphere",
+            f"unknown atmosphere {pt['atmosphere']!r} (known: {', '.join(ATMOSPHERES)})",
+        )
+    perturbations = Perturbations(
+        drag_coefficient=f64(
+            _positive(ctx, "perturbations.drag_coefficient", pt["drag_coefficient"], strict=False)),
+        j2=pt["j2"],
+        drag=pt["drag"],
+        atmosphere=pt["atmosphere"],
+        gravity_gradient=pt["gravity_gradient"],
+    )
+
+    # ---- simulation
+    st = _read_table(ctx, "simulation", data.get("simulation", {}), "simulation")
+    T = _positive(ctx, "simulation.duration_s", st["duration_s"])
+    dt = _positive(ctx, "simulation.output_step_s", st["output_step_s"])
+    rtol = _positive(ctx, "simulation.rtol", st["rtol"])
+    atol = _positive(ctx, "simulation.atol", st["atol"])
+    if st["max_steps"] <= 0:
+        raise ctx.fail("simulation.max_steps", f"must be > 0, got {st['max_steps']!r}")
+    n_out = num_outputs(T, dt)
+    if n_out > 10_000_000:
+        raise ctx.fail("simulation.output_step_s", f"gives {n_out} output times; use a larger step")
+    simulation = Simulation(
+        duration_s=f64(T), output_step_s=f64(dt), rtol=rtol, atol=atol, num_outputs=n_out,
+        max_steps=st["max_steps"],
+    )
+    return Scenario(orbit, leader, followers, perturbations, simulation)
+
+
+def _require_x64() -> None:
+    import jax
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            "formation_jax needs float64 and JAX is in its default float32 mode. Enable it before "
+            "creating arrays: `jax.config.update('jax_enable_x64', True)` (or set the environment "
+            "variable JAX_ENABLE_X64=1). The `formation-jax` command does this itself."
+        )
+
+
+def load_scenario(path: str | os.PathLike | None = None) -> Scenario:
+    """Read and validate a scenario TOML file (``shared/spec/scenario.md``).
+
+    Args:
+        path: the file; ``None`` loads the built-in seed scenario (seed 002 Sec. 4).
+
+    Returns:
+        The :class:`Scenario` pytree, floating-point leaves as float64 JAX arrays.
+
+    Raises:
+        ScenarioError: the file is missing, not valid TOML (with its line), or breaks the schema
+            (with the key).
+        RuntimeError: JAX is not in float64 mode.
+    """
+    _require_x64()
+    if path is None:
+        text = resources.files("formation_jax").joinpath("data", SEED_SCENARIO).read_text()
+        source = f"<built-in {SEED_SCENARIO}>"
+    else:
+        source = os.fspath(path)
+        if not os.path.exists(source):
+            raise ScenarioError(f"{source}: file does not exist")
+        if os.path.isdir(source):
+            raise ScenarioError(f"{source}: is a directory, not a scenario file")
+        with open(source, "rb") as fh:
+            raw = fh.read()
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as err:
+            raise ScenarioError(f"{source}: not a UTF-8 text file ({err})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{source}: not valid TOML: {err}") from None
+    return scenario_from_dict(data, source)

@@ -1,0 +1,100 @@
+"""Integrate a scenario with diffrax: :func:`simulate`."""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state
+from ._quaternion import quat_canonical
+from ._scenario import Scenario, _require_x64
+from ._trajectory import Trajectory
+
+DEFAULT_SOLVER = diffrax.Dopri8
+"""Default solver class: 8th-order Dormand-Prince, efficient at the tight tolerances (1e-10) of the
+scenario files."""
+
+
+def output_times(sc: Scenario):
+    """Output grid $0, \\Delta t, \\dots$ with ``num_outputs`` points (last one <= duration)."""
+    n = sc.simulation.num_outputs
+    ts = sc.simulation.output_step_s * jnp.arange(n, dtype=sc.simulation.output_step_s.dtype)
+    return jnp.minimum(ts, sc.simulation.duration_s)
+
+
+@eqx.filter_jit
+def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0):
+    prm = ModelParams.from_scenario(sc)
+    y0 = initial_state(sc)
+    ts = output_times(sc)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(formation_vector_field),
+        solver,
+        t0=jnp.zeros_like(sc.simulation.duration_s),
+        t1=sc.simulation.duration_s,
+        dt0=dt0,
+        y0=y0,
+        args=(prm, inputs),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(
+            rtol=sc.simulation.rtol, atol=sc.simulation.atol),
+        adjoint=adjoint,
+        max_steps=max_steps,
+        progress_meter=progress_meter,
+        throw=throw,
+    )
+    ys: FormationState = sol.ys
+    return Trajectory(
+        t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=ys.nu,
+        q_l=quat_canonical(ys.q_l), w_l=ys.w_l, stats=sol.stats, result=sol.result._value,
+    )
+
+
+def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None,
+             adjoint: diffrax.AbstractAdjoint | None = None,
+             progress_meter: diffrax.AbstractProgressMeter | None = None,
+             max_steps: int | None = None, throw: bool = True, inputs=None,
+             dt0: float | None = None) -> Trajectory:
+    """Simulate a formation: integrate seed 002's 6DOF relative model for every follower at once.
+
+    jit-compiled (one compilation per scenario structure: follower count, modes and output count),
+    differentiable with respect to every floating-point leaf of ``scenario``.
+
+    Args:
+        scenario: from :func:`formation_jax.load_scenario` (or built directly).
+        solver: a diffrax solver; default ``diffrax.Dopri8()``.
+        adjoint: a diffrax adjoint; default ``diffrax.RecursiveCheckpointAdjoint()`` (reverse mode,
+            ``jax.grad``). Pass ``diffrax.ForwardMode()`` for ``jax.jvp`` / ``jax.jacfwd``.
+        progress_meter: e.g. ``diffrax.TqdmProgressMeter()``; default none.
+        max_steps: solver step limit; default ``scenario.simulation.max_steps``.
+        throw: if True (default), failing to reach the end (for instance hitting ``max_steps``) raises
+            an error; if False the result code is in ``Trajectory.result`` (used by batched runs).
+        inputs: optional callable ``(t, y, leader_kinematics) -> (force_lvlh, torque_fb)`` adding
+            follower inputs (controllers).
+        dt0: initial step; default chosen by diffrax.
+
+    Returns:
+        :class:`Trajectory`.
+
+    Raises:
+        RuntimeError: JAX is not in float64 mode.
+        equinox.EquinoxRuntimeError: (with ``throw=True``) the solve failed, e.g. maximum steps.
+
+    Example:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> import formation_jax as fj
+        >>> traj = fj.simulate(fj.load_scenario())   # the built-in seed scenario
+        >>> traj.p.shape                              # (outputs, followers, 3)
+        (126, 1, 3)
+    """
+    _require_x64()
+    if solver is None:
+        solver = DEFAULT_SOLVER()
+    if adjoint is None:
+        adjoint = diffrax.RecursiveCheckpointAdjoint()
+    if progress_meter is None:
+        progress_meter = diffrax.NoProgressMeter()
+    if max_steps is None:
+        max_steps = scenario.simulation.max_steps
+    return _solve(scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0)

@@ -1,0 +1,76 @@
+"""The result of a simulation: relative states on the output grid, and the trajectory CSV."""
+
+from __future__ import annotations
+
+import os
+
+import equinox as eqx
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ._quaternion import quat_canonical
+
+CSV_HEADER = "follower,t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,q0,q1,q2,q3,wx_rad_s,wy_rad_s,wz_rad_s"
+
+
+class Trajectory(eqx.Module):
+    """Relative states of every follower at the output times.
+
+    Axes: time first, then follower. ``t`` (T,) [s]; ``p`` (T, n, 3) relative position in LVLH [m];
+    ``v`` (T, n, 3) its rate seen in LVLH [m/s]; ``q`` (T, n, 4) $q_{lb,fb}$, unit with $\\eta \\ge 0$;
+    ``w`` (T, n, 3) $\\omega^{fb}_{lb,fb}$ [rad/s]. Leader: ``nu`` (T,) true anomaly [rad] (unwrapped),
+    ``q_l`` (T, 4) $q_{l,lb}$, ``w_l`` (T, 3) $\\omega^{lb}_{i,lb}$ [rad/s]. ``stats``: diffrax's solver
+    statistics; ``result``: diffrax's result code (0 = success), meaningful with ``throw=False``.
+    """
+
+    t: Float[Array, " T"]
+    p: Float[Array, "T n 3"]
+    v: Float[Array, "T n 3"]
+    q: Float[Array, "T n 4"]
+    w: Float[Array, "T n 3"]
+    nu: Float[Array, " T"]
+    q_l: Float[Array, "T 4"]
+    w_l: Float[Array, "T 3"]
+    stats: dict
+    result: Int[Array, ""]
+
+    @property
+    def num_followers(self) -> int:
+        return self.p.shape[-2]
+
+    def to_csv(self, path: str | os.PathLike) -> None:
+        """Write the trajectory CSV of ``shared/spec/scenario.md`` (one row per follower per time,
+        full float64 precision, $\\eta \\ge 0$)."""
+        write_csv(path, np.asarray(self.t), np.asarray(self.p), np.asarray(self.v),
+                  np.asarray(quat_canonical(self.q)), np.asarray(self.w))
+
+
+def write_csv(path, t, p, v, q, w) -> None:
+    """Write arrays t (T,), p, v, w (T, n, 3), q (T, n, 4) as the trajectory CSV."""
+    T, n = p.shape[0], p.shape[1]
+    with open(path, "w") as fh:
+        fh.write(CSV_HEADER + "\n")
+        for j in range(n):
+            block = np.concatenate([t[:, None], p[:, j], v[:, j], q[:, j], w[:, j]], axis=1)
+            for i in range(T):
+                fh.write(f"{j}," + ",".join(repr(float(x)) for x in block[i]) + "\n")
+
+
+def read_csv(path) -> dict[str, np.ndarray]:
+    """Read a trajectory CSV back into arrays shaped like :class:`Trajectory` fields."""
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    with open(path) as fh:
+        header = fh.readline().strip()
+    if header != CSV_HEADER:
+        raise ValueError(f"{path}: not a formation-jax trajectory CSV (header {header!r})")
+    idx = data[:, 0].astype(int)
+    n = int(idx.max()) + 1
+    T = data.shape[0] // n
+    blocks = data.reshape(n, T, -1)
+    return {
+        "t": blocks[0, :, 1],
+        "p": np.transpose(blocks[:, :, 2:5], (1, 0, 2)),
+        "v": np.transpose(blocks[:, :, 5:8], (1, 0, 2)),
+        "q": np.transpose(blocks[:, :, 8:12], (1, 0, 2)),
+        "w": np.transpose(blocks[:, :, 12:15], (1, 0, 2)),
+    }

@@ -1,0 +1,204 @@
+"""Independent inertial-truth propagation (numpy + scipy only, no formation_jax physics code).
+
+The leader follows its Kepler orbit in closed form (own numpy Kepler solver); the follower is
+propagated in ECI as an offset from the leader (Encke-style: delta = r_f - r_l, so the reference keeps
+its precision over a small separation) under point-mass gravity, J2, drag and its constant inputs;
+both attitudes by Euler's equations and quaternion kinematics. scipy's DOP853 integrates; scipy's
+Rotation converts attitudes; scipy's PchipInterpolator gives the atmosphere. The result is converted
+to the relative coordinates of ``shared/spec/conventions.md``.
+"""
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import PchipInterpolator
+from scipy.spatial.transform import Rotation
+
+MU = 3.986004418e14
+RE = 6378137.0
+J2 = 1.08262668e-3
+WE = 7.2921150e-5
+
+_TABLE = np.array([
+    (0, 1.225), (25, 3.899e-2), (30, 1.774e-2), (40, 3.972e-3), (50, 1.057e-3), (60, 3.206e-4),
+    (70, 8.770e-5), (80, 1.905e-5), (90, 3.396e-6), (100, 5.297e-7), (110, 9.661e-8),
+    (120, 2.438e-8), (130, 8.484e-9), (140, 3.845e-9), (150, 2.070e-9), (180, 5.464e-10),
+    (200, 2.789e-10), (250, 7.248e-11), (300, 2.418e-11), (350, 9.518e-12), (400, 3.725e-12),
+    (450, 1.585e-12), (500, 6.967e-13), (600, 1.454e-13), (700, 3.614e-14), (800, 1.170e-14),
+    (900, 5.245e-15), (1000, 3.019e-15)])
+_PCHIP = PchipInterpolator(_TABLE[:, 0] * 1e3, np.log(_TABLE[:, 1]), extrapolate=False)
+_DPCHIP = _PCHIP.derivative()
+_H0, _H1 = _TABLE[0, 0] * 1e3, _TABLE[-1, 0] * 1e3
+
+
+def ref_density(h):
+    if h < _H0:
+        return np.exp(_PCHIP(_H0) + _DPCHIP(_H0) * (h - _H0))
+    if h > _H1:
+        return np.exp(_PCHIP(_H1) + _DPCHIP(_H1) * (h - _H1))
+    return float(np.exp(_PCHIP(h)))
+
+
+def kepler_E(M, e):
+    E = M if e < 0.8 else np.pi
+    for _ in range(50):
+        E = E - (E - e * np.sin(E) - M) / (1 - e * np.cos(E))
+    return E
+
+
+def rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]])
+
+
+def rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, s], [0, -s, c]])
+
+
+class Leader:
+    def __init__(self, a, e, inc, raan, argp, nu0):
+        self.a, self.e, self.inc, self.raan, self.argp = a, e, inc, raan, argp
+        self.p = a * (1 - e * e)
+        self.n = np.sqrt(MU / a**3)
+        E0 = 2 * np.arctan(np.sqrt((1 - e) / (1 + e)) * np.tan(nu0 / 2))
+        self.M0 = E0 - e * np.sin(E0)
+        self.nu0 = nu0
+
+    def nu(self, t):
+        M = self.M0 + self.n * t
+        E = kepler_E(np.mod(M + np.pi, 2 * np.pi) - np.pi, self.e)
+        nu = 2 * np.arctan2(np.sqrt(1 + self.e) * np.sin(E / 2), np.sqrt(1 - self.e) * np.cos(E / 2))
+        return nu
+
+    def state(self, t):
+        nu = self.nu(t)
+        r = self.p / (1 + self.e * np.cos(nu))
+        nudot = np.sqrt(MU * self.p) / r**2
+        rdot = np.sqrt(MU / self.p) * self.e * np.sin(nu)
+        R_il = rz(self.argp + nu) @ rx(self.inc) @ rz(self.raan)
+        r_eci = R_il.T @ np.array([r, 0, 0])
+        v_eci = R_il.T @ np.array([rdot, r * nudot, 0])
+        return r_eci, v_eci, R_il, nudot
+
+
+def qmul(a, b):
+    ea, va = a[0], a[1:]
+    eb, vb = b[0], b[1:]
+    return np.concatenate([[ea * eb - va @ vb], ea * vb + eb * va + np.cross(va, vb)])
+
+
+def qdot(q, w):
+    return 0.5 * qmul(q, np.concatenate([[0.0], w]))
+
+
+def to_rot(q):  # scalar-first -> scipy
+    return Rotation.from_quat([q[1], q[2], q[3], q[0]])
+
+
+def from_rot(r):
+    x, y, z, w = r.as_quat()
+    q = np.array([w, x, y, z])
+    return q if q[0] >= 0 else -q
+
+
+def j2_acc(r):
+    x, y, z = r
+    rn = np.linalg.norm(r)
+    c = -1.5 * J2 * MU * RE**2 / rn**4
+    f = 5 * z * z / rn**2
+    return c * np.array([(1 - f) * x / rn, (1 - f) * y / rn, (3 - f) * z / rn])
+
+
+def propagate(sc: dict, ts, *, j2=True, drag=True, cd=2.2, gravity_gradient=False, rtol=1e-12,
+              atol=1e-12):
+    """sc: plain dict with orbit (SI, rad), leader and one follower (numpy arrays) as in the file.
+
+    Returns dict of p, v, q, w at ts (T, 3/4) for that follower.
+    """
+    o, L, F = sc["orbit"], sc["leader"], sc["follower"]
+    lead = Leader(o["a"], o["e"], o["inc"], o["raan"], o["argp"], o["nu"])
+    Jl, Jf = np.asarray(L["J"]), np.asarray(F["J"])
+    mf = F["m"]
+    mode = L["mode"]
+    r_l0, v_l0, R_il0, nud0 = lead.state(0.0)
+    # initial inertial follower state
+    p0, v0 = np.asarray(F["p"]), np.asarray(F["v"])
+    e_h = np.array([0, 0, 1.0])
+    delta0 = R_il0.T @ p0
+    ddelta0 = R_il0.T @ (v0 + nud0 * np.cross(e_h, p0))
+    rot_il0 = Rotation.from_matrix(R_il0.T)  # R^i_l
+    rot_llb = to_rot(L["q"])
+    rot_ilb0 = rot_il0 * rot_llb
+    w_lb0 = np.asarray(L["w"]) + rot_llb.inv().apply(nud0 * e_h)  # omega^{lb}_{i,lb}
+    rot_lbfb = to_rot(F["q"])
+    rot_ifb0 = rot_ilb0 * rot_lbfb
+    w_fb0 = np.asarray(F["w"]) + rot_lbfb.inv().apply(w_lb0)  # omega^{fb}_{i,fb}
+    force_l = np.asarray(F["force"])
+    torque = np.asarray(F["torque"])
+    bal = cd * F["area"] / mf
+
+    def rhs(t, y):
+        delta, ddelta = y[0:3], y[3:6]
+        q_ifb, w_fb = y[6:10], y[10:13]
+        q_ilb, w_lb = y[13:17], y[17:20]
+        r_l, v_l, R_il, _ = lead.state(t)
+        r_f = r_l + delta
+        v_f = v_l + ddelta
+        rl, rf = np.linalg.norm(r_l), np.linalg.norm(r_f)
+        # gravity difference without cancellation
+        rf2_rl2 = 2 * r_l @ delta + delta @ delta
+        drf = rf2_rl2 / (rf + rl)
+        inv3diff = drf * (rf * rf + rf * rl + rl * rl) / (rl**3 * rf**3)  # 1/rl^3 - 1/rf^3
+        a = -MU / rf**3 * delta + MU * inv3diff * r_l
+        if j2:
+            a = a + j2_acc(r_f)
+        if drag:
+            vrel = v_f - np.cross([0, 0, WE], r_f)
+            a = a - 0.5 * ref_density(rf - RE) * bal * np.linalg.norm(vrel) * vrel
+        a = a + R_il.T @ force_l / mf
+        tau = torque.copy()
+        qn = q_ifb / np.linalg.norm(q_ifb)
+        if gravity_gradient:
+            rb = to_rot(qn).inv().apply(r_f)
+            tau = tau + 3 * MU / rf**5 * np.cross(rb, Jf @ rb)
+        dw_fb = np.linalg.solve(Jf, tau - np.cross(w_fb, Jf @ w_fb))
+        dq_fb = qdot(q_ifb, w_fb)
+        if mode == "free":
+            dw_lb = np.linalg.solve(Jl, -np.cross(w_lb, Jl @ w_lb))
+            dq_lb = qdot(q_ilb, w_lb)
+        else:
+            dw_lb = np.zeros(3)
+            dq_lb = np.zeros(4)
+        return np.concatenate([ddelta, a, dq_fb, dw_fb, dq_lb, dw_lb])
+
+    y0 = np.concatenate([delta0, ddelta0, from_rot(rot_ifb0), w_fb0, from_rot(rot_ilb0), w_lb0])
+    sol = solve_ivp(rhs, (ts[0], ts[-1]), y0, method="DOP853", t_eval=ts, rtol=rtol, atol=atol)
+    assert sol.success, sol.message
+    out = {"p": [], "v": [], "q": [], "w": []}
+    for k, t in enumerate(ts):
+        y = sol.y[:, k]
+        r_l, v_l, R_il, nud = lead.state(t)
+        p = R_il @ y[0:3]
+        v = R_il @ y[3:6] - nud * np.cross(e_h, p)
+        rot_ifb = to_rot(y[6:10] / np.linalg.norm(y[6:10]))
+        if mode == "free":
+            rot_ilb = to_rot(y[13:17] / np.linalg.norm(y[13:17]))
+            w_lb = y[17:20]
+        else:
+            rot_il = Rotation.from_matrix(R_il.T)
+            rot_ilb = rot_il * rot_llb
+            w_lb = rot_llb.inv().apply(nud * e_h)
+        rot_a = rot_ilb.inv() * rot_ifb
+        w_rel = y[10:13] - rot_a.inv().apply(w_lb)
+        out["p"].append(p)
+        out["v"].append(v)
+        out["q"].append(from_rot(rot_a))
+        out["w"].append(w_rel)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def attitude_angle(q1, q2):
+    """Angle between attitudes (rows), via scipy."""
+    r1 = Rotation.from_quat(np.asarray(q1)[:, [1, 2, 3, 0]])
+    r2 = Rotation.from_quat(np.asarray(q2)[:, [1, 2, 3, 0]])
+    return (r1.inv() * r2).magnitude()
