@@ -162,9 +162,7 @@ def coriolis_c4(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3) -> Mat6:
     $+ m [r][r][\omega]$ in the top-left block, which eq. 38 does not produce (it does not
     change $C_4 V_o$). Not skew-symmetric.
     """
-    return coriolis_c3(m, J_c, r_c_o, omega) + spatial_inertia_point(
-        m, J_c, r_c_o
-    ) @ spatial_omega(omega)  # eq. 38
+    return coriolis_c3(m, J_c, r_c_o, omega) + spatial_inertia_point(m, J_c, r_c_o) @ spatial_omega(omega)  # eq. 38
 
 
 def coriolis_c4_ss(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3) -> Mat6:
@@ -182,9 +180,7 @@ def coriolis_c4_ss(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3) -> Mat6:
     return _blocks(-skew(J_o @ omega), m * (Sr @ W), -m * (W @ Sr), m * W)  # eq. 55 (corrected)
 
 
-def coriolis_c4_fossen(
-    m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3
-) -> Mat6:
+def coriolis_c4_fossen(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3) -> Mat6:
     r"""Skew-symmetric $C_4$ of Fossen's type (seed 000, eq. 58).
 
     $$C_4^{ss} = \begin{bmatrix} -[J_o \omega] + m [v_o \times r] &
@@ -208,9 +204,7 @@ def coriolis_c4_lie(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3) -
     return spatial_omega_v(omega, v_o) @ spatial_inertia_point(m, J_c, r_c_o)  # eq. 46
 
 
-def coriolis_c3_from_transfer(
-    m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, C_1: Mat6
-) -> Mat6:
+def coriolis_c3_from_transfer(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, C_1: Mat6) -> Mat6:
     r"""$C_3 = T^T M_c \dot T + T^T C_1 T$ for a given choice $C_1$ (seed 000, eq. 30).
 
     $\dot T = [\Omega] T - T [\Omega]$ since ${}^B\dot T = 0$ (eq. 32). With `coriolis_c1` it

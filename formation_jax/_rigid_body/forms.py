@@ -55,9 +55,7 @@ def _solve(M: Float[Array, "6 6"], F: Vec6, CV: Vec6) -> Vec6:
     return jnp.linalg.solve(M, F - CV)
 
 
-def eom_form1(
-    m: Scalar, J_c: Mat3, R_i_b: Mat3, omega: Vec3, v_c: Vec3, F_c: Vec6
-) -> Vec6:
+def eom_form1(m: Scalar, J_c: Mat3, R_i_b: Mat3, omega: Vec3, v_c: Vec3, F_c: Vec6) -> Vec6:
     r"""Form 1: about the centre of mass, inertial derivatives (seed 000, eq. 17).
 
     $$\begin{bmatrix} J_c & 0 \\ 0 & m 1 \end{bmatrix}
@@ -190,9 +188,7 @@ def eom_form4(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3, F_o: Ve
     return _solve(M, F_o, CV)
 
 
-def eom_form4_jacobi(
-    m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3, F_o: Vec6
-) -> Vec6:
+def eom_form4_jacobi(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3, F_o: Vec6) -> Vec6:
     r"""Form 4 after the Jacobi identity (seed 000, eqs. 42-44).
 
     The term $m [r_{c/o}][\omega] v_o$ of eq. 41 is rewritten as
@@ -212,9 +208,7 @@ def eom_form4_jacobi(
     return _solve(M, F_o, CV)
 
 
-def eom_form4_lie(
-    m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3, F_o: Vec6
-) -> Vec6:
+def eom_form4_lie(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3, F_o: Vec6) -> Vec6:
     r"""Form 4, Lie-group representation (seed 000, eqs. 45-47).
 
     $$M_o\, {}^B\dot V_o + [\Omega_V] M_o V_o = F_o, \qquad

@@ -177,7 +177,7 @@ def spatial_omega(omega: Vec3) -> Mat6:
     """
     S = skew(omega)
     zero = jnp.zeros_like(S)
-    return _blocks(S, zero, zero, -S)  # eq. 13
+    return _blocks(S, zero, zero, S)  # eq. 13
 
 
 def spatial_omega_v(omega: Vec3, v_o: Vec3) -> Mat6:
