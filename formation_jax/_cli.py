@@ -1,0 +1,107 @@
+"""The ``formation-jax`` command (also ``python -m formation_jax``)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+def _enable_x64() -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="formation-jax",
+        description="Differentiable 6DOF leader-follower spacecraft formation simulation (JAX).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sim = sub.add_parser(
+        "simulate",
+        help="simulate a scenario file and write the trajectory CSV and figures",
+        description=(
+            "Integrate the 6DOF relative model of every follower of SCENARIO (default: the built-in seed "
+            "scenario of Svendsen et al. Sec. 4) and write the trajectory CSV (one row per follower per "
+            "output time) and two figures: relative position/velocity and relative attitude/angular velocity."
+        ),
+    )
+    sim.add_argument("scenario", nargs="?", default=None,
+                     help="scenario TOML file (default: the built-in seed scenario)")
+    sim.add_argument("--out", default="trajectory.csv", metavar="FILE.csv",
+                     help="trajectory CSV to write (default: ./trajectory.csv)")
+    sim.add_argument("--plots", default=".", metavar="DIR",
+                     help="folder for the figures (default: the working folder)")
+    sim.add_argument("--no-plots", action="store_true", help="do not write figures")
+    sim.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    sim.add_argument("--max-steps", type=int, default=None,
+                     help="solver step limit (default: the scenario's simulation.max_steps)")
+    return parser
+
+
+class CommandError(Exception):
+    pass
+
+
+def _simulate(args) -> int:
+    import diffrax
+
+    from ._scenario import load_scenario
+    from ._simulate import simulate
+
+    scenario = load_scenario(args.scenario)
+    if args.max_steps is not None and args.max_steps <= 0:
+        raise CommandError("--max-steps must be > 0")
+    progress = diffrax.NoProgressMeter() if args.no_progress else diffrax.TqdmProgressMeter()
+    t0 = time.perf_counter()
+    traj = simulate(scenario, progress_meter=progress, max_steps=args.max_steps)
+    traj.p.block_until_ready()
+    elapsed = time.perf_counter() - t0
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    traj.to_csv(args.out)
+    steps = int(traj.stats["num_steps"])
+    print(f"simulated {traj.num_followers} follower(s) over {float(scenario.simulation.duration_s):g} s "
+          f"in {elapsed:.1f} s ({steps} steps)")
+    print(f"wrote trajectory CSV: {os.path.abspath(args.out)}")
+    if not args.no_plots:
+        from .plots import save_trajectory_figures
+
+        name = args.scenario if args.scenario else "built-in seed scenario"
+        for path in save_trajectory_figures(traj, args.plots, title=None):
+            print(f"wrote figure: {os.path.abspath(path)}")
+        del name
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    _enable_x64()
+    from ._scenario import ScenarioError
+
+    try:
+        if args.command == "simulate":
+            return _simulate(args)
+        parser.error(f"unknown command {args.command}")
+    except (ScenarioError, CommandError) as err:
+        print(f"formation-jax: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"formation-jax: error: {err}", file=sys.stderr)
+        return 1
+    except Exception as err:  # solver failures surface from jit as runtime errors
+        msg = str(err).strip().splitlines()
+        first = next((m for m in msg if m.strip() and "traceback" not in m.lower()), type(err).__name__)
+        if "maximum number of solver steps" in str(err).lower() or "max_steps" in str(err):
+            first = ("the solver reached its step limit before the end of the simulation; raise "
+                     "simulation.max_steps in the scenario (or --max-steps), or loosen rtol/atol")
+        print(f"formation-jax: error: {first}", file=sys.stderr)
+        return 1
+    return 0

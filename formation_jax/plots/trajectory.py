@@ -1,0 +1,104 @@
+"""Trajectory figures with matplotlib (the Agg backend when no display is set)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .._quaternion import quat_to_euler
+
+FIG_TRANSLATION = "relative_position_velocity.png"
+FIG_ROTATION = "relative_attitude_angular_velocity.png"
+
+
+def _pyplot():
+    import matplotlib
+
+    if not os.environ.get("DISPLAY") and matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _time_axis(t):
+    t = np.asarray(t)
+    if t[-1] >= 3 * 3600:
+        return t / 3600.0, "time [h]"
+    if t[-1] >= 600:
+        return t / 60.0, "time [min]"
+    return t, "time [s]"
+
+
+def _three_panels(axes_row, t, data, labels, ylabel_fmt, follower_labels):
+    for i, ax in enumerate(axes_row):
+        for j in range(data.shape[1]):
+            ax.plot(t, data[:, j, i], label=follower_labels[j])
+        ax.set_ylabel(ylabel_fmt.format(labels[i]))
+        ax.grid(True, alpha=0.3)
+
+
+def plot_relative_translation(traj, title: str | None = None, fig=None):
+    """Relative position p and velocity (LVLH) of every follower versus time (seed 002 Fig. 3)."""
+    plt = _pyplot()
+    t, tlabel = _time_axis(traj.t)
+    p, v = np.asarray(traj.p), np.asarray(traj.v)
+    n = p.shape[1]
+    names = [f"follower {j}" for j in range(n)]
+    fig, axes = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True) if fig is None else (fig, fig.axes)
+    axes = np.asarray(axes).reshape(3, 2)
+    _three_panels(axes[:, 0], t, p, ["x (radial)", "y (along-track)", "z (normal)"], "{} [m]", names)
+    _three_panels(axes[:, 1], t, v, ["dx/dt", "dy/dt", "dz/dt"], "{} [m/s]", names)
+    axes[0, 0].set_title("relative position, LVLH")
+    axes[0, 1].set_title("relative velocity, LVLH")
+    for ax in axes[-1]:
+        ax.set_xlabel(tlabel)
+    if n > 1:
+        axes[0, 0].legend(fontsize="small")
+    fig.suptitle(title or "Relative translation of the follower(s) in the leader's LVLH frame")
+    fig.tight_layout()
+    return fig
+
+
+def plot_relative_rotation(traj, title: str | None = None, fig=None):
+    """Relative attitude q_{lb,fb} (quaternion and roll-pitch-yaw) and omega^{fb}_{lb,fb} (seed 002 Fig. 4)."""
+    plt = _pyplot()
+    t, tlabel = _time_axis(traj.t)
+    q, w = np.asarray(traj.q), np.asarray(traj.w)
+    eul = np.degrees(np.asarray(quat_to_euler(traj.q)))
+    n = q.shape[1]
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
+    comp = ["eta", "eps1", "eps2", "eps3"]
+    for j in range(n):
+        for i in range(4):
+            axes[0].plot(t, q[:, j, i], label=f"{comp[i]}" + (f" (f{j})" if n > 1 else ""))
+        for i, name in enumerate(["roll", "pitch", "yaw"]):
+            axes[1].plot(t, eul[:, j, i], label=name + (f" (f{j})" if n > 1 else ""))
+        for i, name in enumerate(["x", "y", "z"]):
+            axes[2].plot(t, w[:, j, i], label=f"w_{name}" + (f" (f{j})" if n > 1 else ""))
+    axes[0].set_ylabel("q_{lb,fb} [-]")
+    axes[1].set_ylabel("roll, pitch, yaw [deg]")
+    axes[2].set_ylabel("omega^{fb}_{lb,fb} [rad/s]")
+    axes[2].set_xlabel(tlabel)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small", ncol=4)
+    axes[0].set_title("relative attitude (follower body relative to leader body) and angular velocity")
+    fig.suptitle(title or "Relative rotation of the follower(s)")
+    fig.tight_layout()
+    return fig
+
+
+def save_trajectory_figures(traj, directory: str | os.PathLike = ".", title: str | None = None) -> list[str]:
+    """Write both figures as PNG into ``directory``; returns their paths."""
+    plt = _pyplot()
+    os.makedirs(directory, exist_ok=True)
+    paths = []
+    for fn, name in ((plot_relative_translation, FIG_TRANSLATION), (plot_relative_rotation, FIG_ROTATION)):
+        fig = fn(traj, title=title)
+        path = os.path.join(os.fspath(directory), name)
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths
