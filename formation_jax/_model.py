@@ -19,11 +19,11 @@ from ._rotation import C_r, n_r
 from ._translation import C_t, D_t, follower_radius, n_t
 
 
-def block_diag2(a: Float[Array, "m m"], b: Float[Array, "n n"]) -> Float[Array, "m+n m+n"]:
-    """Block-diagonal matrix diag(a, b)."""
-    m, n = a.shape[-1], b.shape[-1]
-    top = jnp.concatenate([a, jnp.zeros((m, n), a.dtype)], axis=-1)
-    bottom = jnp.concatenate([jnp.zeros((n, m), b.dtype), b], axis=-1)
+def block_diag2(a: Float[Array, "m1 n1"], b: Float[Array, "m2 n2"]) -> Float[Array, "m1+m2 n1+n2"]:
+    """Block-diagonal matrix diag(a, b) (blocks may be rectangular)."""
+    (m1, n1), (m2, n2) = a.shape[-2:], b.shape[-2:]
+    top = jnp.concatenate([a, jnp.zeros((m1, n2), a.dtype)], axis=-1)
+    bottom = jnp.concatenate([jnp.zeros((m2, n1), b.dtype), b], axis=-1)
     return jnp.concatenate([top, bottom], axis=-2)
 
 

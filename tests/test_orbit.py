@@ -1,0 +1,80 @@
+"""Kepler orbit functions: anomalies, rates, ECI state, LVLH frame."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+from scipy.optimize import brentq
+from scipy.spatial.transform import Rotation
+
+from formation_jax import orbit as O
+
+MU = 3.986004418e14
+
+
+@pytest.mark.parametrize("e", [0.0, 0.2, 0.7, 0.95, 0.999])
+def test_kepler_solver_against_brentq(e):
+    Ms = np.linspace(-3 * np.pi, 5 * np.pi, 41)
+    E = np.asarray(jax.vmap(lambda M: O.solve_kepler(M, e))(jnp.asarray(Ms)))
+    for M, Ei in zip(Ms, E, strict=True):
+        k = np.floor((M + np.pi) / (2 * np.pi))
+        Mr = M - 2 * np.pi * k
+        ref = brentq(lambda x, Mr=Mr: x - e * np.sin(x) - Mr, -np.pi - 1, np.pi + 1, xtol=1e-15)
+        assert abs(Ei - (ref + 2 * np.pi * k)) < 1e-12
+    # and the residual of Kepler's equation
+    np.testing.assert_allclose(E - e * np.sin(E), Ms, atol=1e-12)
+
+
+def test_kepler_gradients_implicit():
+    check_grads(O.solve_kepler, (1.3, 0.4), order=1, modes=("fwd", "rev"))
+    check_grads(O.mean_to_true, (2.5, 0.7), order=1, modes=("fwd", "rev"))
+
+
+def test_anomaly_roundtrips():
+    nu = jnp.linspace(-3.0, 3.0, 13)
+    for e in (0.0, 0.3, 0.8):
+        np.testing.assert_allclose(O.mean_to_true(O.true_to_mean(nu, e), e), nu, atol=1e-12)
+        np.testing.assert_allclose(O.eccentric_to_true(O.true_to_eccentric(nu, e), e), nu, atol=1e-12)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.2, 0.7])
+def test_rates_are_time_derivatives(e):
+    a = 7.5e6
+    p = O.semi_latus_rectum(a, e)
+    nu0 = 0.4
+    nu_t = lambda t: O.true_anomaly_at(t, a, e, nu0)  # noqa: E731
+    for t in (0.0, 500.0, 3000.0):
+        nu = nu_t(t)
+        np.testing.assert_allclose(jax.grad(nu_t)(t), O.true_anomaly_rate(p, e, nu), rtol=1e-11)
+        nudd = jax.grad(jax.grad(nu_t))(t)
+        np.testing.assert_allclose(nudd, O.true_anomaly_accel(p, e, nu), rtol=1e-8, atol=1e-20)
+        r_t = lambda t: O.orbit_radius(p, e, nu_t(t))  # noqa: E731
+        np.testing.assert_allclose(jax.grad(r_t)(t), O.radius_rate(p, e, nu), rtol=1e-10, atol=1e-9)
+
+
+def test_eci_state_and_lvlh_frame():
+    a, e, inc, raan, argp, nu = 8.0e6, 0.3, 0.9, 1.2, -0.7, 2.1
+    r, v = O.elements_to_eci(a, e, inc, raan, argp, nu)
+    r, v = np.asarray(r), np.asarray(v)
+    # vis-viva and angular momentum
+    np.testing.assert_allclose(np.dot(v, v), MU * (2 / np.linalg.norm(r) - 1 / a), rtol=1e-13)
+    h = np.cross(r, v)
+    np.testing.assert_allclose(np.dot(h, h), MU * a * (1 - e * e), rtol=1e-13)
+    e_r, e_t, e_h = (np.asarray(x) for x in O.lvlh_basis(raan, inc, argp, nu))
+    np.testing.assert_allclose(e_r, r / np.linalg.norm(r), atol=1e-15)
+    np.testing.assert_allclose(e_h, h / np.linalg.norm(h), atol=1e-15)
+    np.testing.assert_allclose(e_t, np.cross(e_h, e_r), atol=1e-15)
+    # R_i^l against scipy: passive z-x-z rotations = transpose of the active extrinsic ones
+    R_ref = Rotation.from_euler("ZXZ", [raan, inc, argp + nu]).as_matrix().T
+    np.testing.assert_allclose(O.R_i_l(raan, inc, argp, nu), R_ref, atol=1e-15)
+    np.testing.assert_allclose(O.eci_z_in_lvlh(inc, argp, nu), R_ref[:, 2], atol=1e-15)
+    # eccentricity vector points to perigee: angle nu from r
+    evec = np.cross(v, h) / MU - r / np.linalg.norm(r)
+    np.testing.assert_allclose(np.linalg.norm(evec), e, rtol=1e-12)
+    np.testing.assert_allclose(np.dot(evec, r) / (e * np.linalg.norm(r)), np.cos(nu), rtol=1e-12)
+
+
+def test_elements_to_eci_grads():
+    check_grads(lambda a, e: O.elements_to_eci(a, e, 0.3, 0.2, 0.1, 0.5)[1], (7e6, 0.1), order=1,
+                modes=("fwd", "rev"), rtol=1e-6)
