@@ -8,6 +8,8 @@ Rotation converts attitudes; scipy's PchipInterpolator gives the atmosphere. The
 to the relative coordinates of ``shared/spec/conventions.md``.
 """
 
+import math
+
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import PchipInterpolator
@@ -41,8 +43,15 @@ def ref_density(h):
 def kepler_E(M, e):
     E = M if e < 0.8 else np.pi
     for _ in range(50):
-        E = E - (E - e * np.sin(E) - M) / (1 - e * np.cos(E))
+        dE = (E - e * math.sin(E) - M) / (1 - e * math.cos(E))
+        E = E - dE
+        if abs(dE) < 1e-15:
+            break
     return E
+
+
+def cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def rz(a):
@@ -84,7 +93,10 @@ class Leader:
 def qmul(a, b):
     ea, va = a[0], a[1:]
     eb, vb = b[0], b[1:]
-    return np.concatenate([[ea * eb - va @ vb], ea * vb + eb * va + np.cross(va, vb)])
+    out = np.empty(4)
+    out[0] = ea * eb - va @ vb
+    out[1:] = ea * vb + eb * va + cross(va, vb)
+    return out
 
 
 def qdot(q, w):
@@ -111,90 +123,97 @@ def j2_acc(r):
 
 def propagate(sc: dict, ts, *, j2=True, drag=True, cd=2.2, gravity_gradient=False, rtol=1e-12,
               atol=1e-12):
-    """sc: plain dict with orbit (SI, rad), leader and one follower (numpy arrays) as in the file.
+    """Reference trajectory of every follower of ``sc`` (see ``truth_cases.reference_input``).
 
-    Returns dict of p, v, q, w at ts (T, 3/4) for that follower.
+    Returns a list (one per follower) of dicts with p, v (T, 3), q (T, 4), w (T, 3) at ``ts``.
     """
-    o, L, F = sc["orbit"], sc["leader"], sc["follower"]
+    o, L = sc["orbit"], sc["leader"]
     lead = Leader(o["a"], o["e"], o["inc"], o["raan"], o["argp"], o["nu"])
-    Jl, Jf = np.asarray(L["J"]), np.asarray(F["J"])
-    mf = F["m"]
+    Jl = np.asarray(L["J"])
+    Jl_inv = np.linalg.inv(Jl)
     mode = L["mode"]
     r_l0, v_l0, R_il0, nud0 = lead.state(0.0)
-    # initial inertial follower state
-    p0, v0 = np.asarray(F["p"]), np.asarray(F["v"])
     e_h = np.array([0, 0, 1.0])
-    delta0 = R_il0.T @ p0
-    ddelta0 = R_il0.T @ (v0 + nud0 * np.cross(e_h, p0))
     rot_il0 = Rotation.from_matrix(R_il0.T)  # R^i_l
     rot_llb = to_rot(L["q"])
     rot_ilb0 = rot_il0 * rot_llb
     w_lb0 = np.asarray(L["w"]) + rot_llb.inv().apply(nud0 * e_h)  # omega^{lb}_{i,lb}
-    rot_lbfb = to_rot(F["q"])
-    rot_ifb0 = rot_ilb0 * rot_lbfb
-    w_fb0 = np.asarray(F["w"]) + rot_lbfb.inv().apply(w_lb0)  # omega^{fb}_{i,fb}
-    force_l = np.asarray(F["force"])
-    torque = np.asarray(F["torque"])
-    bal = cd * F["area"] / mf
+    y0 = [from_rot(rot_ilb0), w_lb0]
+    fols = []
+    for F in sc["followers"]:
+        p0, v0 = np.asarray(F["p"]), np.asarray(F["v"])
+        delta0 = R_il0.T @ p0
+        ddelta0 = R_il0.T @ (v0 + nud0 * cross(e_h, p0))
+        rot_lbfb = to_rot(F["q"])
+        rot_ifb0 = rot_ilb0 * rot_lbfb
+        w_fb0 = np.asarray(F["w"]) + rot_lbfb.inv().apply(w_lb0)  # omega^{fb}_{i,fb}
+        y0 += [delta0, ddelta0, from_rot(rot_ifb0), w_fb0]
+        Jf = np.asarray(F["J"])
+        fols.append(dict(J=Jf, J_inv=np.linalg.inv(Jf), m=F["m"], force=np.asarray(F["force"]),
+                         torque=np.asarray(F["torque"]), bal=cd * F["area"] / F["m"]))
+    y0 = np.concatenate(y0)
+    w_earth = np.array([0, 0, WE])
 
     def rhs(t, y):
-        delta, ddelta = y[0:3], y[3:6]
-        q_ifb, w_fb = y[6:10], y[10:13]
-        q_ilb, w_lb = y[13:17], y[17:20]
+        q_ilb, w_lb = y[0:4], y[4:7]
         r_l, v_l, R_il, _ = lead.state(t)
-        r_f = r_l + delta
-        v_f = v_l + ddelta
-        rl, rf = np.linalg.norm(r_l), np.linalg.norm(r_f)
-        # gravity difference without cancellation
-        rf2_rl2 = 2 * r_l @ delta + delta @ delta
-        drf = rf2_rl2 / (rf + rl)
-        inv3diff = drf * (rf * rf + rf * rl + rl * rl) / (rl**3 * rf**3)  # 1/rl^3 - 1/rf^3
-        a = -MU / rf**3 * delta + MU * inv3diff * r_l
-        if j2:
-            a = a + j2_acc(r_f)
-        if drag:
-            vrel = v_f - np.cross([0, 0, WE], r_f)
-            a = a - 0.5 * ref_density(rf - RE) * bal * np.linalg.norm(vrel) * vrel
-        a = a + R_il.T @ force_l / mf
-        tau = torque.copy()
-        qn = q_ifb / np.linalg.norm(q_ifb)
-        if gravity_gradient:
-            rb = to_rot(qn).inv().apply(r_f)
-            tau = tau + 3 * MU / rf**5 * np.cross(rb, Jf @ rb)
-        dw_fb = np.linalg.solve(Jf, tau - np.cross(w_fb, Jf @ w_fb))
-        dq_fb = qdot(q_ifb, w_fb)
+        rl = math.sqrt(r_l @ r_l)
+        out = [None, None]
         if mode == "free":
-            dw_lb = np.linalg.solve(Jl, -np.cross(w_lb, Jl @ w_lb))
-            dq_lb = qdot(q_ilb, w_lb)
+            out[0] = qdot(q_ilb, w_lb)
+            out[1] = Jl_inv @ (-cross(w_lb, Jl @ w_lb))
         else:
-            dw_lb = np.zeros(3)
-            dq_lb = np.zeros(4)
-        return np.concatenate([ddelta, a, dq_fb, dw_fb, dq_lb, dw_lb])
+            out[0] = np.zeros(4)
+            out[1] = np.zeros(3)
+        for k, f in enumerate(fols):
+            b = 7 + 13 * k
+            delta, ddelta = y[b:b + 3], y[b + 3:b + 6]
+            q_ifb, w_fb = y[b + 6:b + 10], y[b + 10:b + 13]
+            r_f = r_l + delta
+            v_f = v_l + ddelta
+            rf = math.sqrt(r_f @ r_f)
+            # gravity difference without cancellation
+            drf = (2 * r_l @ delta + delta @ delta) / (rf + rl)
+            inv3diff = drf * (rf * rf + rf * rl + rl * rl) / (rl**3 * rf**3)  # 1/rl^3 - 1/rf^3
+            a = -MU / rf**3 * delta + MU * inv3diff * r_l
+            if j2:
+                a = a + j2_acc(r_f)
+            if drag:
+                vrel = v_f - cross(w_earth, r_f)
+                a = a - 0.5 * ref_density(rf - RE) * f["bal"] * math.sqrt(vrel @ vrel) * vrel
+            a = a + R_il.T @ f["force"] / f["m"]
+            tau = f["torque"]
+            if gravity_gradient:
+                rb = to_rot(q_ifb / np.linalg.norm(q_ifb)).inv().apply(r_f)
+                tau = tau + 3 * MU / rf**5 * cross(rb, f["J"] @ rb)
+            out += [ddelta, a, qdot(q_ifb, w_fb), f["J_inv"] @ (tau - cross(w_fb, f["J"] @ w_fb))]
+        return np.concatenate(out)
 
-    y0 = np.concatenate([delta0, ddelta0, from_rot(rot_ifb0), w_fb0, from_rot(rot_ilb0), w_lb0])
     sol = solve_ivp(rhs, (ts[0], ts[-1]), y0, method="DOP853", t_eval=ts, rtol=rtol, atol=atol)
     assert sol.success, sol.message
-    out = {"p": [], "v": [], "q": [], "w": []}
-    for k, t in enumerate(ts):
-        y = sol.y[:, k]
-        r_l, v_l, R_il, nud = lead.state(t)
-        p = R_il @ y[0:3]
-        v = R_il @ y[3:6] - nud * np.cross(e_h, p)
-        rot_ifb = to_rot(y[6:10] / np.linalg.norm(y[6:10]))
-        if mode == "free":
-            rot_ilb = to_rot(y[13:17] / np.linalg.norm(y[13:17]))
-            w_lb = y[17:20]
-        else:
-            rot_il = Rotation.from_matrix(R_il.T)
-            rot_ilb = rot_il * rot_llb
-            w_lb = rot_llb.inv().apply(nud * e_h)
-        rot_a = rot_ilb.inv() * rot_ifb
-        w_rel = y[10:13] - rot_a.inv().apply(w_lb)
-        out["p"].append(p)
-        out["v"].append(v)
-        out["q"].append(from_rot(rot_a))
-        out["w"].append(w_rel)
-    return {k: np.array(v) for k, v in out.items()}
+    results = []
+    for k in range(len(fols)):
+        b = 7 + 13 * k
+        out = {"p": [], "v": [], "q": [], "w": []}
+        for i, t in enumerate(ts):
+            y = sol.y[:, i]
+            r_l, v_l, R_il, nud = lead.state(t)
+            p = R_il @ y[b:b + 3]
+            v = R_il @ y[b + 3:b + 6] - nud * cross(e_h, p)
+            rot_ifb = to_rot(y[b + 6:b + 10] / np.linalg.norm(y[b + 6:b + 10]))
+            if mode == "free":
+                rot_ilb = to_rot(y[0:4] / np.linalg.norm(y[0:4]))
+                w_lb = y[4:7]
+            else:
+                rot_ilb = Rotation.from_matrix(R_il.T) * rot_llb
+                w_lb = rot_llb.inv().apply(nud * e_h)
+            rot_a = rot_ilb.inv() * rot_ifb
+            out["p"].append(p)
+            out["v"].append(v)
+            out["q"].append(from_rot(rot_a))
+            out["w"].append(y[b + 10:b + 13] - rot_a.inv().apply(w_lb))
+        results.append({key: np.array(val) for key, val in out.items()})
+    return results
 
 
 def attitude_angle(q1, q2):

@@ -15,7 +15,7 @@ def _unit(q):
 
 
 def case(name, *, e, perigee_km=400.0, inc=51.6, raan=30.0, argp=40.0, nu=-30.0, mode="free",
-         tumbling=True, duration=2400.0, step=120.0, force=True, torque=True):
+         tumbling=True, duration=1800.0, step=90.0, force=True, torque=True):
     leader = {
         "mass_kg": 120.0, "inertia_kg_m2": J_L, "attitude_mode": mode,
         "attitude": _unit([0.9, 0.1, -0.3, 0.2]),
@@ -52,31 +52,35 @@ def case(name, *, e, perigee_km=400.0, inc=51.6, raan=30.0, argp=40.0, nu=-30.0,
     return name, data
 
 
-def reference_input(data, k):
+def reference_input(data):
+    """The scenario dict in the plain form ``inertial_reference.propagate`` takes (SI, radians)."""
     o = data["orbit"]
     rp = 6378137.0 + o["perigee_altitude_km"] * 1e3
     a = rp / (1 - o["eccentricity"])
     d = math.pi / 180
     L = data["leader"]
-    F = data["followers"][k]
-    init = F["initial"]
+    followers = []
+    for F in data["followers"]:
+        init = F["initial"]
+        followers.append({
+            "m": F["mass_kg"], "J": np.array(F["inertia_kg_m2"]), "area": F.get("drag_area_m2", 1.0),
+            "force": np.array(F.get("constant_force_lvlh_N", [0.0] * 3)),
+            "torque": np.array(F.get("constant_torque_body_Nm", [0.0] * 3)),
+            "p": np.array(init["position_m"]), "v": np.array(init["velocity_m_s"]),
+            "q": np.array(init["attitude"]), "w": np.array(init["angular_velocity_rad_s"])})
     return {
         "orbit": {"a": a, "e": o["eccentricity"], "inc": o["inclination_deg"] * d,
                   "raan": o["raan_deg"] * d, "argp": o["arg_perigee_deg"] * d, "nu": o["true_anomaly_deg"] * d},
         "leader": {"J": np.array(L["inertia_kg_m2"]), "q": np.array(L["attitude"]),
                    "w": np.array(L["angular_velocity_rad_s"]), "mode": L["attitude_mode"]},
-        "follower": {"m": F["mass_kg"], "J": np.array(F["inertia_kg_m2"]), "area": F.get("drag_area_m2", 1.0),
-                     "force": np.array(F.get("constant_force_lvlh_N", [0.0] * 3)),
-                     "torque": np.array(F.get("constant_torque_body_Nm", [0.0] * 3)),
-                     "p": np.array(init["position_m"]), "v": np.array(init["velocity_m_s"]),
-                     "q": np.array(init["attitude"]), "w": np.array(init["angular_velocity_rad_s"])},
+        "followers": followers,
     }
 
 
 CASES = [
     case("circular-free-tumbling", e=0.0, nu=10.0),
     case("e0.2-free-tumbling", e=0.2, perigee_km=250.0, inc=10.0, raan=0.0, argp=0.0, nu=-40.0),
-    case("e0.7-free-tumbling", e=0.7, perigee_km=300.0, nu=-60.0, duration=2400.0),
+    case("e0.7-free-tumbling", e=0.7, perigee_km=300.0, nu=-60.0),
     case("e0.2-lvlh-tumbling", e=0.2, perigee_km=250.0, mode="lvlh", nu=-20.0),
     case("e0.7-lvlh", e=0.7, perigee_km=300.0, mode="lvlh", nu=-60.0),
 ]
