@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
-from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state
+from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state, leader_kinematics
 from ._quaternion import quat_canonical
 from ._scenario import Scenario, _require_x64
 from ._trajectory import Trajectory
@@ -45,9 +46,13 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
         throw=throw,
     )
     ys: FormationState = sol.ys
+    w_l = ys.w_l
+    if prm.attitude_mode == "lvlh":  # the state's w_l is not integrated then: report the held rate
+        w_l = jax.vmap(lambda y: leader_kinematics(y, prm).w_l)(ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=ys.nu,
-        q_l=quat_canonical(ys.q_l), w_l=ys.w_l, stats=sol.stats, result=sol.result._value,
+        q_l=quat_canonical(ys.q_l), w_l=w_l,
+        q_norm=jnp.linalg.norm(ys.q, axis=-1), stats=sol.stats, result=sol.result._value,
     )
 
 

@@ -20,7 +20,8 @@ class Trajectory(eqx.Module):
     ``v`` (T, n, 3) its rate seen in LVLH [m/s]; ``q`` (T, n, 4) $q_{lb,fb}$, unit with $\\eta \\ge 0$;
     ``w`` (T, n, 3) $\\omega^{fb}_{lb,fb}$ [rad/s]. Leader: ``nu`` (T,) true anomaly [rad] (unwrapped),
     ``q_l`` (T, 4) $q_{l,lb}$, ``w_l`` (T, 3) $\\omega^{lb}_{i,lb}$ [rad/s]. ``stats``: diffrax's solver
-    statistics; ``result``: diffrax's result code (0 = success), meaningful with ``throw=False``.
+    statistics; ``q_norm`` (T, n): the norm of the integrated $q_{lb,fb}$ before normalisation (a
+    drift diagnostic; ``q`` itself is normalised); ``result``: diffrax's result code (0 = success), meaningful with ``throw=False``.
     """
 
     t: Float[Array, " T"]
@@ -31,6 +32,7 @@ class Trajectory(eqx.Module):
     nu: Float[Array, " T"]
     q_l: Float[Array, "T 4"]
     w_l: Float[Array, "T 3"]
+    q_norm: Float[Array, "T n"]
     stats: dict
     result: Int[Array, ""]
 
