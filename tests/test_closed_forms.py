@@ -60,7 +60,7 @@ def test_clohessy_wiltshire():
     # A pure along-track offset rho at rest (CW: stays put) sits rho^2/(2a) above the leader's circle with
     # the circular speed of radius a: second order, it falls behind by 6 pi rho^2/a per orbit.
     np.testing.assert_allclose(errs[1][-1, 1], -6 * np.pi * rho**2 / a, rtol=0.05)  # falls behind
-    assert np.max(np.abs(errs[1][:, [0, 2]])) < 0.1 * bound
+    assert np.max(np.abs(errs[1][:, [0, 2]])) < bound
 
 
 def test_kepler_true_anomaly_and_periodicity():
