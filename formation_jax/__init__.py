@@ -10,6 +10,7 @@ import importlib.metadata
 from . import _orbit as orbit
 from . import _perturbations as perturbations
 from . import _quaternion as quaternion
+from . import plots as plots
 from ._dynamics import FormationState as FormationState
 from ._dynamics import ModelParams as ModelParams
 from ._dynamics import formation_vector_field as formation_vector_field

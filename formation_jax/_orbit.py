@@ -61,13 +61,17 @@ def _solve_kepler_jvp(primals, tangents):
 
 
 def eccentric_to_true(E: ScalarLike, e: ScalarLike) -> Scalar:
-    """$\\nu = 2\\,\\mathrm{atan2}(\\sqrt{1+e}\\sin(E/2), \\sqrt{1-e}\\cos(E/2))$ (continuous in E)."""
-    return 2.0 * jnp.arctan2(jnp.sqrt(1.0 + e) * jnp.sin(E / 2), jnp.sqrt(1.0 - e) * jnp.cos(E / 2))
+    r"""True anomaly from the eccentric anomaly, continuous in E (it keeps counting revolutions):
+    $\nu = E + 2\,\mathrm{atan2}(\beta\sin E, 1 - \beta\cos E)$, $\beta = e/(1 + \sqrt{1 - e^2})$."""
+    beta = e / (1.0 + jnp.sqrt(1.0 - e * e))
+    return E + 2.0 * jnp.arctan2(beta * jnp.sin(E), 1.0 - beta * jnp.cos(E))
 
 
 def true_to_eccentric(nu: ScalarLike, e: ScalarLike) -> Scalar:
-    """Inverse of :func:`eccentric_to_true` (continuous in nu)."""
-    return 2.0 * jnp.arctan2(jnp.sqrt(1.0 - e) * jnp.sin(nu / 2), jnp.sqrt(1.0 + e) * jnp.cos(nu / 2))
+    r"""Inverse of :func:`eccentric_to_true`, continuous in nu:
+    $E = \nu - 2\,\mathrm{atan2}(\beta\sin\nu, 1 + \beta\cos\nu)$."""
+    beta = e / (1.0 + jnp.sqrt(1.0 - e * e))
+    return nu - 2.0 * jnp.arctan2(beta * jnp.sin(nu), 1.0 + beta * jnp.cos(nu))
 
 
 def eccentric_to_mean(E: ScalarLike, e: ScalarLike) -> Scalar:

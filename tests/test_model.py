@@ -1,7 +1,6 @@
 """The 6DOF model: structure (skew-symmetry, SPD inertia) and the fused vector field against the
 seed's matrix form, eqs. (19), (28), (30)-(31)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

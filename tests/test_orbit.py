@@ -78,3 +78,18 @@ def test_eci_state_and_lvlh_frame():
 def test_elements_to_eci_grads():
     check_grads(lambda a, e: O.elements_to_eci(a, e, 0.3, 0.2, 0.1, 0.5)[1], (7e6, 0.1), order=1,
                 modes=("fwd", "rev"), rtol=1e-6)
+
+
+def test_anomalies_keep_counting_revolutions():
+    a, e = 7.5e6, 0.3
+    period = 2 * np.pi / float(O.mean_motion(a))
+    ts = jnp.linspace(0.0, 2.5 * period, 101)
+    nu = jax.vmap(lambda t: O.true_anomaly_at(t, a, e, 0.2))(ts)
+    assert np.all(np.diff(np.asarray(nu)) > 0)
+    np.testing.assert_allclose(O.true_anomaly_at(period, a, e, 0.2), 0.2 + 2 * np.pi, rtol=1e-12)
+    E = jnp.linspace(-7.0, 13.0, 201)
+    np.testing.assert_allclose(O.true_to_eccentric(O.eccentric_to_true(E, e), e), E, atol=1e-12)
+    # agrees with the textbook half-angle formula modulo 2 pi
+    nu_h = 2 * np.arctan(np.sqrt((1 + e) / (1 - e)) * np.tan(np.asarray(E) / 2))
+    d = np.mod(np.asarray(O.eccentric_to_true(E, e)) - nu_h + np.pi, 2 * np.pi) - np.pi
+    np.testing.assert_allclose(d, 0.0, atol=1e-12)

@@ -13,10 +13,7 @@ FIG_ROTATION = "relative_attitude_angular_velocity.png"
 
 
 def _pyplot():
-    import matplotlib
-
-    if not os.environ.get("DISPLAY") and matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        matplotlib.use("Agg")
+    # matplotlib itself falls back to Agg when there is no display; nothing to force here
     import matplotlib.pyplot as plt
 
     return plt
