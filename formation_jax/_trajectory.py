@@ -8,7 +8,6 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._quaternion import quat_canonical
 
 CSV_HEADER = "follower,t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,q0,q1,q2,q3,wx_rad_s,wy_rad_s,wz_rad_s"
 
@@ -43,8 +42,9 @@ class Trajectory(eqx.Module):
     def to_csv(self, path: str | os.PathLike) -> None:
         """Write the trajectory CSV of ``shared/spec/scenario.md`` (one row per follower per time,
         full float64 precision, $\\eta \\ge 0$)."""
-        write_csv(path, np.asarray(self.t), np.asarray(self.p), np.asarray(self.v),
-                  np.asarray(quat_canonical(self.q)), np.asarray(self.w))
+        q = np.asarray(self.q)
+        q = np.where(q[..., :1] < 0.0, -q, q)  # already unit with eta >= 0 from simulate; keep it so
+        write_csv(path, np.asarray(self.t), np.asarray(self.p), np.asarray(self.v), q, np.asarray(self.w))
 
 
 def write_csv(path, t, p, v, q, w) -> None:
