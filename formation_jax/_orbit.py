@@ -136,7 +136,8 @@ def R_i_l(raan: ScalarLike, inc: ScalarLike, argp: ScalarLike, nu: ScalarLike) -
 
 
 def eci_z_in_lvlh(inc: ScalarLike, argp: ScalarLike, nu: ScalarLike) -> Vec3:
-    """LVLH components of the ECI z axis (third column of $R_i^l$): $[\\sin i\\sin u, \\sin i\\cos u, \\cos i]$, $u = \\omega + \\nu$."""
+    """LVLH components of the ECI z axis (third column of $R_i^l$):
+    $[\\sin i\\sin u, \\sin i\\cos u, \\cos i]$, $u = \\omega + \\nu$."""
     u = argp + nu
     si = jnp.sin(inc)
     return jnp.stack([si * jnp.sin(u), si * jnp.cos(u), jnp.cos(inc)])

@@ -3,13 +3,14 @@ r"""Relative rotation of the follower body relative to the leader body, seed 002
 $J_f\dot\omega + C_r(\omega)\omega + n_r(\omega) = \Upsilon_d + \Upsilon_a$, with
 $\omega = \omega^{fb}_{lb,fb} = \omega^{fb}_{i,fb} - R^{fb}_{lb}\omega^{lb}_{i,lb}$ (eq. 24),
 
-$C_r = J_f S(R^{fb}_{lb}\omega^{lb}_{i,lb}) + S(R^{fb}_{lb}\omega^{lb}_{i,lb}) J_f - S(J_f(\omega + R^{fb}_{lb}\omega^{lb}_{i,lb}))$
-(skew-symmetric), and
+$C_r = J_f S(\omega_l) + S(\omega_l) J_f - S(J_f(\omega + \omega_l))$ with
+$\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$ (skew-symmetric), and
 
-$n_r = S(R^{fb}_{lb}\omega^{lb}_{i,lb}) J_f R^{fb}_{lb}\omega^{lb}_{i,lb} + J_f R^{fb}_{lb}\dot\omega^{lb}_{i,lb}$.
+$n_r = S(\omega_l) J_f \omega_l + J_f R^{fb}_{lb}\dot\omega^{lb}_{i,lb}$.
 
-The seed's eq. (29) writes the second term of $n_r$ as $-J_f R^{fb}_{lb} J_l^{-1} S(\omega^{lb}_{i,lb}) J_l\omega^{lb}_{i,lb}$,
-which is $J_f R^{fb}_{lb}\dot\omega^{lb}_{i,lb}$ for a torque-free leader ("free" mode). Written with the leader's
+The seed's eq. (29) writes the second term of $n_r$ as
+$-J_f R^{fb}_{lb} J_l^{-1} S(\omega^{lb}_{i,lb}) J_l\omega^{lb}_{i,lb}$, which is
+$J_f R^{fb}_{lb}\dot\omega^{lb}_{i,lb}$ for a torque-free leader ("free" mode). Written with the leader's
 angular acceleration it covers both leader attitude modes: for "lvlh" the leader body is fixed in LVLH and
 $\dot\omega^{lb}_{i,lb} = R^{lb}_l\ddot\nu e_h$. The first term of eq. (27) uses $\omega_{i,lb}$ (seed typo:
 $\omega_{l,lb}$); here it appears as the $J_f S(\cdot)$ term of $C_r$.
@@ -51,7 +52,8 @@ def relative_angular_acceleration(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, wdot_i_lb_f
     r"""$\dot\omega = J_f^{-1}(\Upsilon - C_r\omega - n_r)$, written with products only:
 
     $\dot\omega = J_f^{-1}(\tau^{fb} - \omega_f\times J_f\omega_f) + \omega\times\omega_l - \dot\omega_l$,
-    $\omega_f = \omega + \omega_l$, $\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$, $\dot\omega_l = R^{fb}_{lb}\dot\omega^{lb}_{i,lb}$
+    $\omega_f = \omega + \omega_l$, $\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$,
+    $\dot\omega_l = R^{fb}_{lb}\dot\omega^{lb}_{i,lb}$
     (eqs. 22, 24-26; equal to eq. (28) term by term). ``torque_fb`` is the follower's own torque
     $\tau^{fb}$; the leader contributes through $\dot\omega_l$.
     """

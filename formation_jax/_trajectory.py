@@ -8,7 +8,6 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-
 CSV_HEADER = "follower,t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,q0,q1,q2,q3,wx_rad_s,wy_rad_s,wz_rad_s"
 
 
@@ -20,7 +19,8 @@ class Trajectory(eqx.Module):
     ``w`` (T, n, 3) $\\omega^{fb}_{lb,fb}$ [rad/s]. Leader: ``nu`` (T,) true anomaly [rad] (unwrapped),
     ``q_l`` (T, 4) $q_{l,lb}$, ``w_l`` (T, 3) $\\omega^{lb}_{i,lb}$ [rad/s]. ``stats``: diffrax's solver
     statistics; ``q_norm`` (T, n): the norm of the integrated $q_{lb,fb}$ before normalisation (a
-    drift diagnostic; ``q`` itself is normalised); ``result``: diffrax's result code (0 = success), meaningful with ``throw=False``.
+    drift diagnostic; ``q`` itself is normalised); ``result``: diffrax's result code (0 = success),
+    meaningful with ``throw=False``.
     """
 
     t: Float[Array, " T"]

@@ -16,7 +16,8 @@ DATA = {
     "leader": {"angular_velocity_rad_s": [0.01, -0.02, 0.015],
                "inertia_kg_m2": [[0.07, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.04]]},
     "followers": [{
-        "mass_kg": 80.0, "drag_area_m2": 1.5, "inertia_kg_m2": [[0.06, 0.002, 0.0], [0.002, 0.08, 0.0], [0.0, 0.0, 0.05]],
+        "mass_kg": 80.0, "drag_area_m2": 1.5,
+        "inertia_kg_m2": [[0.06, 0.002, 0.0], [0.002, 0.08, 0.0], [0.0, 0.0, 0.05]],
         "constant_force_lvlh_N": [1e-3, 0.0, -1e-3], "constant_torque_body_Nm": [0.0, 1e-5, 0.0],
         "initial": {"position_m": [10.0, -50.0, 5.0], "velocity_m_s": [0.01, -0.02, 0.005],
                     "attitude": [0.9486832980505138, 0.0, 0.31622776601683794, 0.0],

@@ -147,7 +147,8 @@ def write(tmp_path, text, name="s.toml"):
 
 def test_command_reports_errors_in_one_line(tmp_path, capsys):
     cases = [
-        (write(tmp_path, SEED_TEXT.replace("eccentricity = 0.2", "eccentricity = 1.5"), "e.toml"), "orbit.eccentricity"),
+        (write(tmp_path, SEED_TEXT.replace("eccentricity = 0.2", "eccentricity = 1.5"), "e.toml"),
+         "orbit.eccentricity"),
         (write(tmp_path, SEED_TEXT.replace("mass_kg = 100.0", "mas_kg = 100.0", 1), "k.toml"), "leader.mas_kg"),
         (write(tmp_path, "[orbit\n", "t.toml"), "line 1"),
         (str(tmp_path / "missing.toml"), "does not exist"),

@@ -23,7 +23,8 @@ def j2_acceleration(r: Vec3, k: Vec3, mu: float = MU_EARTH, j2: float = J2_EARTH
 
 def j2_potential(r: Vec3, k: Vec3, mu: float = MU_EARTH, j2: float = J2_EARTH,
                  r_e: float = R_EARTH) -> Scalar:
-    r"""J2 part of the gravitational potential (positive convention, $\mu/r$ for the point mass), $V = -\tfrac12 J_2\mu R_E^2 (3z^2 - r^2)/r^5$, with $a = \nabla V$."""
+    r"""J2 part of the gravitational potential (positive convention, $\mu/r$ for the point mass):
+    $V = -\tfrac12 J_2\mu R_E^2 (3z^2 - r^2)/r^5$, with $a = \nabla V$."""
     r2 = jnp.sum(r * r, axis=-1)
     z = jnp.sum(r * k, axis=-1)
     return -0.5 * j2 * mu * r_e**2 * (3.0 * z * z - r2) / (r2 * r2 * jnp.sqrt(r2))
