@@ -11,6 +11,10 @@ from . import _orbit as orbit
 from . import _perturbations as perturbations
 from . import _quaternion as quaternion
 from . import plots as plots
+from ._control import AbstractController as AbstractController
+from ._control import PassivityController as PassivityController
+from ._control import PDController as PDController
+from ._cost import tracking_cost as tracking_cost
 from ._dynamics import FormationState as FormationState
 from ._dynamics import ModelParams as ModelParams
 from ._dynamics import formation_vector_field as formation_vector_field
@@ -30,6 +34,7 @@ from ._scenario import Perturbations as Perturbations
 from ._scenario import Scenario as Scenario
 from ._scenario import ScenarioError as ScenarioError
 from ._scenario import Simulation as Simulation
+from ._scenario import Tuning as Tuning
 from ._scenario import load_scenario as load_scenario
 from ._scenario import scenario_from_dict as scenario_from_dict
 from ._simulate import simulate as simulate
@@ -38,6 +43,7 @@ from ._trajectory import read_csv as read_csv
 from ._translation import C_t as C_t
 from ._translation import D_t as D_t
 from ._translation import n_t as n_t
+from ._tuning import tune as tune
 
 try:
     __version__ = importlib.metadata.version("formation-jax")

@@ -39,6 +39,28 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
     sim.add_argument("--max-steps", type=int, default=None,
                      help="solver step limit (default: the scenario's simulation.max_steps)")
+    tune = sub.add_parser(
+        "tune",
+        help="tune the controller gains of a scenario by gradient descent on the tracking cost",
+        description=(
+            "Minimise the tracking cost J of SCENARIO's [control] section over its gains kp, kd with Adam on "
+            "log-gains (settings from [tuning]), print J at each step, write the tuned scenario (same schema, new "
+            "gains) and end with the J of the written gains."
+        ),
+    )
+    tune.add_argument("scenario", help="scenario TOML file with [control] (and optionally [tuning]) sections")
+    tune.add_argument("--out", required=True, metavar="TUNED.toml", help="tuned scenario file to write")
+    tune.add_argument("--steps", type=int, default=None, help="optimisation steps (default: tuning.steps)")
+    tune.add_argument("--learning-rate", type=float, default=None,
+                      help="Adam learning rate on log-gains (default: tuning.learning_rate)")
+    tune.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    cost = sub.add_parser(
+        "cost",
+        help="print the tracking cost J of a scenario's controller",
+        description="Integrate SCENARIO with its controller over tuning.horizon_s and print the tracking cost J "
+                    "(the last number of the output).",
+    )
+    cost.add_argument("scenario", help="scenario TOML file with a [control] section")
     return parser
 
 
@@ -77,6 +99,61 @@ def _simulate(args) -> int:
     return 0
 
 
+def _require_control(scenario, path):
+    if scenario.control is None:
+        raise CommandError(f'{path}: control: a [control] section with kind = "pd" or "passivity" is required')
+
+
+def _cost(args) -> int:
+    import equinox as eqx
+
+    from ._cost import tracking_cost
+    from ._scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    _require_control(scenario, args.scenario)
+    J = float(eqx.filter_jit(tracking_cost)(scenario))
+    horizon = float(scenario.tuning.horizon_s) if scenario.tuning is not None else 3000.0
+    print(f"tracking cost over {horizon:g} s: J = {J!r}")
+    return 0
+
+
+def _tune(args) -> int:
+    import tomllib
+
+    import numpy as np
+
+    from ._scenario import load_scenario
+    from ._toml_writer import dumps
+    from ._tuning import tune
+
+    scenario = load_scenario(args.scenario)
+    _require_control(scenario, args.scenario)
+    if args.steps is not None and args.steps < 0:
+        raise CommandError("--steps must be >= 0")
+    if args.learning_rate is not None and not args.learning_rate > 0:
+        raise CommandError("--learning-rate must be > 0")
+
+    def report(k, J):
+        print(f"step {k:4d}  J = {J!r}", flush=True)
+
+    tuned, history = tune(scenario, steps=args.steps, learning_rate=args.learning_rate,
+                          progress=not args.no_progress, callback=report)
+    with open(args.scenario, "rb") as fh:
+        data = tomllib.load(fh)
+    data["control"]["kp"] = [float(x) for x in np.asarray(tuned.control.kp)]
+    data["control"]["kd"] = [float(x) for x in np.asarray(tuned.control.kd)]
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    with open(args.out, "w") as fh:
+        fh.write(dumps(data, header=f"Tuned by formation-jax tune from {os.path.basename(args.scenario)}: "
+                                    f"J {history[0]!r} -> {history[-1]!r}"))
+    print(f"wrote tuned scenario: {os.path.abspath(args.out)}")
+    print(f"initial J = {history[0]!r}; tuned J = {history[-1]!r}")
+    print(f"J = {history[-1]!r}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
@@ -89,6 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "simulate":
             return _simulate(args)
+        if args.command == "tune":
+            return _tune(args)
+        if args.command == "cost":
+            return _cost(args)
         parser.error(f"unknown command {args.command}")
     except (ScenarioError, CommandError) as err:
         print(f"formation-jax: error: {err}", file=sys.stderr)

@@ -176,8 +176,8 @@ def _follower_rhs(p, v, q, w, m_f, J_f, J_f_inv, force, torque, ballistic, q_l,
 def formation_vector_field(t, y: FormationState, args) -> FormationState:
     """diffrax-compatible $f(t, y, \\mathrm{args})$ with ``args = (ModelParams, inputs)``.
 
-    ``inputs`` is ``None`` or a callable ``(t, y, leader_kinematics) -> (force_lvlh (n,3),
-    torque_fb (n,3))`` adding follower inputs U (used by controllers).
+    ``inputs`` is ``None`` or a callable ``(t, y, leader_kinematics, model_params) -> (force_lvlh (n,3),
+    torque_fb (n,3))`` adding follower inputs U (a controller, :mod:`formation_jax._control`).
     """
     prm, inputs = args
     lk = leader_kinematics(y, prm)
@@ -186,7 +186,7 @@ def formation_vector_field(t, y: FormationState, args) -> FormationState:
         ef = jnp.zeros((n, 3), y.p.dtype)
         et = jnp.zeros((n, 3), y.p.dtype)
     else:
-        ef, et = inputs(t, y, lk)
+        ef, et = inputs(t, y, lk, prm)
     rhs = jax.vmap(_follower_rhs, in_axes=(0,) * 10 + (None, None, None, 0, 0))
     p_dot, v_dot, q_dot, w_dot = rhs(
         y.p, y.v, y.q, y.w, prm.m_f, prm.J_f, prm.J_f_inv, prm.force_lvlh, prm.torque_fb,

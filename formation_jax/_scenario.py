@@ -97,14 +97,41 @@ class Simulation(eqx.Module):
     max_steps: int = eqx.field(static=True, default=200_000)
 
 
+class Tuning(eqx.Module):
+    """Gain-tuning setup and the weights of the tracking cost J (``[tuning]``)."""
+
+    learning_rate: Float[Array, ""]
+    horizon_s: Float[Array, ""]
+    weight_position: Float[Array, ""]
+    weight_attitude: Float[Array, ""]
+    weight_control: Float[Array, ""]
+    steps: int = eqx.field(static=True, default=100)
+    samples: int = eqx.field(static=True, default=16)
+
+    @classmethod
+    def default(cls) -> Tuning:
+        d = {k: v for k, (_, v) in SCHEMA["tuning"].items()}
+        f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+        return cls(learning_rate=f(d["learning_rate"]), horizon_s=f(d["horizon_s"]),
+                   weight_position=f(d["weight_position"]), weight_attitude=f(d["weight_attitude"]),
+                   weight_control=f(d["weight_control"]), steps=d["steps"], samples=d["samples"])
+
+
 class Scenario(eqx.Module):
-    """A whole formation problem: one leader, its followers, perturbations and the simulation setup."""
+    """A whole formation problem: one leader, its followers, perturbations and the simulation setup.
+
+    Optional sections: ``control`` (a controller Module from :mod:`formation_jax._control`, or None),
+    ``tuning`` (:class:`Tuning` or None) and ``montecarlo`` (dispersions, or None).
+    """
 
     orbit: Orbit
     leader: Leader
     followers: Followers
     perturbations: Perturbations
     simulation: Simulation
+    control: Any = None
+    tuning: Tuning | None = None
+    montecarlo: Any = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -151,6 +178,25 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "atmosphere": ("string", "exponential"),
         "gravity_gradient": ("bool", False),
     },
+    "control": {
+        "kind": ("string", "none"),
+        "position_m": ("vector3", [100.0, 70.0, 50.0]),
+        "velocity_m_s": ("vector3", [0.0, 0.0, 0.0]),
+        "attitude": ("vector4", [0.0, 1.0, 0.0, 0.0]),
+        "kp": ("vector6", None),
+        "kd": ("vector6", None),
+        "max_force_N": ("number", None),
+        "max_torque_Nm": ("number", None),
+    },
+    "tuning": {
+        "steps": ("integer", 100),
+        "learning_rate": ("number", 0.05),
+        "horizon_s": ("number", 3000.0),
+        "weight_position": ("number", 1.0),
+        "weight_attitude": ("number", 1.0),
+        "weight_control": ("number", 1e-3),
+        "samples": ("integer", 16),
+    },
     "simulation": {
         "duration_s": ("number", 7500.0),
         "output_step_s": ("number", 60.0),
@@ -159,9 +205,11 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "max_steps": ("integer", 200_000),
     },
 }
-TOP_LEVEL = ("orbit", "leader", "followers", "perturbations", "simulation")
-"""Top-level tables; later features (control, tuning, Monte Carlo) register theirs in EXTRA_SECTIONS."""
+TOP_LEVEL = ("orbit", "leader", "followers", "perturbations", "simulation", "control", "tuning")
 EXTRA_SECTIONS: dict[str, Any] = {}
+"""Further top-level tables, registered by the modules that bring them: ``name -> parse(ctx, table, data)``
+returning the value of the Scenario field ``name`` (e.g. ``montecarlo``). Register at import of the module
+and document the keys like the rest."""
 
 SEED_SCENARIO = "seed_scenario.toml"
 
@@ -202,6 +250,8 @@ def _convert(ctx: _Ctx, key: str, kind: str, x: Any):
         return _vector(ctx, key, x, 3)
     if kind == "vector4":
         return _vector(ctx, key, x, 4)
+    if kind == "vector6":
+        return _vector(ctx, key, x, 6)
     if kind == "matrix3":
         if not isinstance(x, list) or len(x) != 3:
             raise ctx.fail(key, f"expected a 3 x 3 matrix (3 rows of 3 numbers), got {x!r}")
@@ -400,7 +450,53 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         duration_s=f64(T), output_step_s=f64(dt), rtol=rtol, atol=atol, num_outputs=n_out,
         max_steps=st["max_steps"],
     )
-    return Scenario(orbit, leader, followers, perturbations, simulation)
+    control = _read_control(ctx, data) if "control" in data else None
+    tuning = _read_tuning(ctx, data["tuning"]) if "tuning" in data else None
+    if tuning is not None and control is None:
+        raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with kind = "pd" or "passivity"')
+    extras = {name: parse(ctx, data[name], data) for name, parse in EXTRA_SECTIONS.items() if name in data}
+    return Scenario(orbit, leader, followers, perturbations, simulation, control=control, tuning=tuning,
+                    **extras)
+
+
+def _read_control(ctx: _Ctx, data: dict):
+    from ._control import CONTROLLERS
+
+    c = _read_table(ctx, "control", data["control"], "control")
+    kind = c["kind"]
+    if kind == "none":
+        return None
+    if kind not in CONTROLLERS:
+        raise ctx.fail("control.kind", f"unknown controller {kind!r} (known: none, {', '.join(CONTROLLERS)})")
+    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    gains = {}
+    for key in ("kp", "kd"):
+        if c[key] is None:
+            raise ctx.fail(f"control.{key}", "missing: 6 gains (translation x, y, z then rotation x, y, z)")
+        if any(g <= 0.0 for g in c[key]):
+            raise ctx.fail(f"control.{key}", f"gains must be > 0, got {c[key]}")
+        gains[key] = f64(c[key])
+    limits = {}
+    for key in ("max_force_N", "max_torque_Nm"):
+        limits[key] = None if c[key] is None else f64(_positive(ctx, f"control.{key}", c[key]))
+    return CONTROLLERS[kind](
+        position_m=f64(c["position_m"]), velocity_m_s=f64(c["velocity_m_s"]),
+        attitude=f64(_check_unit(ctx, "control.attitude", c["attitude"])), **gains, **limits)
+
+
+def _read_tuning(ctx: _Ctx, table) -> Tuning:
+    t = _read_table(ctx, "tuning", table, "tuning")
+    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    for key in ("steps", "samples"):
+        if t[key] < (0 if key == "steps" else 1):
+            raise ctx.fail(f"tuning.{key}", f"must be >= {0 if key == 'steps' else 1}, got {t[key]}")
+    for key in ("weight_position", "weight_attitude", "weight_control"):
+        _positive(ctx, f"tuning.{key}", t[key], strict=False)
+    _positive(ctx, "tuning.learning_rate", t["learning_rate"])
+    _positive(ctx, "tuning.horizon_s", t["horizon_s"])
+    return Tuning(learning_rate=f64(t["learning_rate"]), horizon_s=f64(t["horizon_s"]),
+                  weight_position=f64(t["weight_position"]), weight_attitude=f64(t["weight_attitude"]),
+                  weight_control=f64(t["weight_control"]), steps=t["steps"], samples=t["samples"])
 
 
 def _require_x64() -> None:

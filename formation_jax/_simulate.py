@@ -12,9 +12,10 @@ from ._quaternion import quat_canonical
 from ._scenario import Scenario, _require_x64
 from ._trajectory import Trajectory
 
-DEFAULT_SOLVER = diffrax.Dopri8
-"""Default solver class: 8th-order Dormand-Prince, efficient at the tight tolerances (1e-10) of the
-scenario files."""
+DEFAULT_SOLVER = diffrax.Tsit5
+"""Default solver class: Tsitouras' 5(4) Runge-Kutta. Measured on the seed scenario
+(``benchmarks/throughput.py``) it is both faster and more accurate at equal tolerance than Dopri5 and Dopri8
+on the CPU: diffrax's per-step overhead outweighs Dopri8's larger steps, and Dopri8's error estimate is looser."""
 
 
 def output_times(sc: Scenario):
@@ -24,27 +25,35 @@ def output_times(sc: Scenario):
     return jnp.minimum(ts, sc.simulation.duration_s)
 
 
+def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
+              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
+    """The one diffrax call of the package: ``vector_field`` from 0 to ``t1`` at the scenario's tolerances,
+    saving at ``ts`` (or only at ``t1`` when ``ts`` is None). Defaults as in :func:`simulate`."""
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        DEFAULT_SOLVER() if solver is None else solver,
+        t0=jnp.zeros_like(t1),
+        t1=t1,
+        dt0=dt0,
+        y0=y0,
+        args=args,
+        saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol),
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
+        progress_meter=diffrax.NoProgressMeter() if progress_meter is None else progress_meter,
+        throw=throw,
+    )
+
+
 @eqx.filter_jit
 def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0):
     prm = ModelParams.from_scenario(sc)
-    y0 = initial_state(sc)
-    ts = output_times(sc)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(formation_vector_field),
-        solver,
-        t0=jnp.zeros_like(sc.simulation.duration_s),
-        t1=sc.simulation.duration_s,
-        dt0=dt0,
-        y0=y0,
-        args=(prm, inputs),
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(
-            rtol=sc.simulation.rtol, atol=sc.simulation.atol),
-        adjoint=adjoint,
-        max_steps=max_steps,
-        progress_meter=progress_meter,
-        throw=throw,
-    )
+    if inputs is None:
+        inputs = sc.control  # closed loop when the scenario has a controller
+    sol = integrate(sc, formation_vector_field, initial_state(sc), (prm, inputs), t1=sc.simulation.duration_s,
+                    ts=output_times(sc), solver=solver, adjoint=adjoint, progress_meter=progress_meter,
+                    max_steps=max_steps, throw=throw, dt0=dt0)
     ys: FormationState = sol.ys
     w_l = ys.w_l
     if prm.attitude_mode == "lvlh":  # the state's w_l is not integrated then: report the held rate
@@ -68,15 +77,16 @@ def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None
 
     Args:
         scenario: from :func:`formation_jax.load_scenario` (or built directly).
-        solver: a diffrax solver; default ``diffrax.Dopri8()``.
+        solver: a diffrax solver; default ``diffrax.Tsit5()``.
         adjoint: a diffrax adjoint; default ``diffrax.RecursiveCheckpointAdjoint()`` (reverse mode,
             ``jax.grad``). Pass ``diffrax.ForwardMode()`` for ``jax.jvp`` / ``jax.jacfwd``.
         progress_meter: e.g. ``diffrax.TqdmProgressMeter()``; default none.
         max_steps: solver step limit; default ``scenario.simulation.max_steps``.
         throw: if True (default), failing to reach the end (for instance hitting ``max_steps``) raises
             an error; if False the result code is in ``Trajectory.result`` (used by batched runs).
-        inputs: optional callable ``(t, y, leader_kinematics) -> (force_lvlh, torque_fb)`` adding
-            follower inputs (controllers).
+        inputs: optional callable ``(t, y, leader_kinematics, model_params) -> (force_lvlh (n, 3),
+            torque_fb (n, 3))`` adding follower inputs; default: the scenario's controller
+            (``scenario.control``), if any.
         dt0: initial step; default chosen by diffrax.
 
     Returns:
@@ -94,12 +104,4 @@ def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None
         (126, 1, 3)
     """
     _require_x64()
-    if solver is None:
-        solver = DEFAULT_SOLVER()
-    if adjoint is None:
-        adjoint = diffrax.RecursiveCheckpointAdjoint()
-    if progress_meter is None:
-        progress_meter = diffrax.NoProgressMeter()
-    if max_steps is None:
-        max_steps = scenario.simulation.max_steps
     return _solve(scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0)

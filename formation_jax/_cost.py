@@ -1,0 +1,68 @@
+r"""The tracking cost of a controlled formation, integrated as an extra state of the same ODE.
+
+$J = \frac1T\int_0^T \sum_{followers} \left(w_p|p - p_d|^2 + w_q|\epsilon_e|^2 + w_u|U|^2\right) dt$
+
+with $q_e = \bar q_d * q_a$ and $U = [F_a; \Upsilon_a]$ the (limited) controller output. Integrating it
+with the state makes J exact to the solver tolerance and differentiable by the same adjoint.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._control.base import attitude_error
+from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state, leader_kinematics
+from ._scenario import Scenario, Tuning, _require_x64
+
+
+class CostWeights(eqx.Module):
+    position: jnp.ndarray
+    attitude: jnp.ndarray
+    control: jnp.ndarray
+    horizon_s: jnp.ndarray
+
+
+def cost_weights(sc: Scenario) -> CostWeights:
+    t = sc.tuning if sc.tuning is not None else Tuning.default()
+    return CostWeights(t.weight_position, t.weight_attitude, t.weight_control, t.horizon_s)
+
+
+def running_cost(t, y: FormationState, prm: ModelParams, controller, w: CostWeights):
+    """The integrand of J (already divided by the horizon)."""
+    lk = leader_kinematics(y, prm)
+    F, tau = controller(t, y, lk, prm)
+    e_p = y.p - controller.position_m
+    eps = attitude_error(y.q, controller.attitude)[..., 1:]
+    per = (w.position * jnp.sum(e_p**2, axis=-1) + w.attitude * jnp.sum(eps**2, axis=-1)
+           + w.control * (jnp.sum(F**2, axis=-1) + jnp.sum(tau**2, axis=-1)))
+    return jnp.sum(per) / w.horizon_s
+
+
+def cost_vector_field(t, yc, args):
+    """$f$ of the state augmented with the running cost: ``yc = (FormationState, J)``."""
+    prm, controller, w = args
+    y, _ = yc
+    return formation_vector_field(t, y, (prm, controller)), running_cost(t, y, prm, controller, w)
+
+
+def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=None, throw=True):
+    """The tracking cost J of the scenario's controller over ``[tuning] horizon_s`` (a JAX scalar).
+
+    Differentiable with respect to every floating-point leaf (gains included); weights and horizon from
+    the scenario's ``[tuning]`` section (defaults when it has none).
+
+    Raises:
+        ValueError: the scenario has no controller (``[control] kind = "none"`` or no section).
+    """
+    from ._simulate import integrate
+
+    _require_x64()
+    if scenario.control is None:
+        raise ValueError("tracking_cost needs a controller: the scenario has no [control] section (or kind = \"none\")")
+    w = cost_weights(scenario)
+    y0 = (initial_state(scenario), jnp.zeros_like(w.horizon_s))
+    prm = ModelParams.from_scenario(scenario)
+    sol = integrate(scenario, cost_vector_field, y0, (prm, scenario.control, w), t1=w.horizon_s, ts=None,
+                    solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw)
+    return sol.ys[1][-1]

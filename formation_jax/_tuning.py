@@ -1,0 +1,90 @@
+r"""Gradient-based gain tuning through whole trajectories: :func:`tune`.
+
+Minimises the tracking cost J (:func:`formation_jax.tracking_cost`) over the controller gains with optax
+(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. With ``samples > 1`` and a
+source of dispersed scenarios the cost is averaged over a vmapped batch of them at every step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+
+from ._cost import tracking_cost
+from ._scenario import Scenario, Tuning, _require_x64
+
+
+def with_gains(scenario: Scenario, kp, kd) -> Scenario:
+    """The scenario with the controller gains replaced."""
+    return eqx.tree_at(lambda s: (s.control.kp, s.control.kd), scenario, (kp, kd))
+
+
+def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float | None = None,
+         optimizer: optax.GradientTransformation | None = None,
+         dispersed: Callable[[Scenario, int], Scenario] | None = None, samples: int | None = None,
+         progress: bool = True, callback: Callable[[int, float], None] | None = None):
+    """Tune the gains of ``scenario.control`` to minimise the tracking cost.
+
+    Args:
+        scenario: a scenario with a ``[control]`` section.
+        steps, learning_rate, samples: default from the scenario's ``[tuning]`` section.
+        optimizer: an optax transformation on the log-gains; default ``optax.adam(learning_rate)``.
+        dispersed: optional ``(scenario, samples) -> batched scenario`` (leading sample axis) giving the
+            dispersed scenarios averaged at each step; default: the nominal scenario only.
+        progress: show a progress bar (tqdm).
+        callback: called as ``callback(step, J)`` with the cost of the gains before each update.
+
+    Returns:
+        ``(tuned_scenario, history)``: ``history`` holds J before each of the ``steps`` updates, then J of
+        the returned gains (on the nominal scenario), ``steps + 1`` numbers.
+    """
+    _require_x64()
+    if scenario.control is None:
+        raise ValueError("tune needs a [control] section with kind = \"pd\" or \"passivity\"")
+    cfg = scenario.tuning if scenario.tuning is not None else Tuning.default()
+    steps = cfg.steps if steps is None else steps
+    learning_rate = float(cfg.learning_rate) if learning_rate is None else learning_rate
+    samples = cfg.samples if samples is None else samples
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
+
+    batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
+
+    def loss(theta):
+        kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
+        if batch is None:
+            return tracking_cost(with_gains(scenario, kp, kd))
+        costs = jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd)))(batch)
+        return jnp.mean(costs)
+
+    @eqx.filter_jit
+    def step(theta, opt_state):
+        J, g = jax.value_and_grad(loss)(theta)
+        updates, opt_state = optimizer.update(g, opt_state, theta)
+        return optax.apply_updates(theta, updates), opt_state, J
+
+    theta = jnp.stack([jnp.log(scenario.control.kp), jnp.log(scenario.control.kd)])
+    opt_state = optimizer.init(theta)
+    history = []
+    it = range(steps)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(it, desc="tuning", unit="step")
+        it = bar
+    for k in it:
+        theta, opt_state, J = step(theta, opt_state)
+        history.append(float(J))
+        if bar is not None:
+            bar.set_postfix(J=f"{float(J):.6g}")
+        if callback is not None:
+            callback(k, float(J))
+    tuned = with_gains(scenario, jnp.exp(theta[0]), jnp.exp(theta[1]))
+    history.append(float(eqx.filter_jit(tracking_cost)(tuned)))
+    return tuned, history
