@@ -65,11 +65,14 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
     @eqx.filter_jit
     def step(theta, opt_state):
         J, g = jax.value_and_grad(loss)(theta)
-        updates, opt_state = optimizer.update(g, opt_state, theta)
+        # optax mixes its int32 step count with floats; allow that under a strict-promotion config
+        with jax.numpy_dtype_promotion("standard"):
+            updates, opt_state = optimizer.update(g, opt_state, theta)
         return optax.apply_updates(theta, updates), opt_state, J
 
     theta = jnp.stack([jnp.log(scenario.control.kp), jnp.log(scenario.control.kd)])
-    opt_state = optimizer.init(theta)
+    with jax.numpy_dtype_promotion("standard"):
+        opt_state = optimizer.init(theta)
     history = []
     it = range(steps)
     bar = None
