@@ -15,6 +15,8 @@ from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController
 from ._cost import tracking_cost as tracking_cost
+from ._dispersion import Dispersion as Dispersion
+from ._dispersion import MonteCarlo as MonteCarlo
 from ._dynamics import FormationState as FormationState
 from ._dynamics import ModelParams as ModelParams
 from ._dynamics import formation_vector_field as formation_vector_field
@@ -25,6 +27,8 @@ from ._model import Lambda as Lambda
 from ._model import M_f as M_f
 from ._model import model_6dof as model_6dof
 from ._model import n_6dof as n_6dof
+from ._montecarlo import MonteCarloResult as MonteCarloResult
+from ._montecarlo import monte_carlo as monte_carlo
 from ._rotation import C_r as C_r
 from ._rotation import n_r as n_r
 from ._scenario import Followers as Followers

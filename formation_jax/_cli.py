@@ -92,10 +92,10 @@ def _simulate(args) -> int:
     if not args.no_plots:
         from .plots import save_trajectory_figures
 
-        name = args.scenario if args.scenario else "built-in seed scenario"
-        for path in save_trajectory_figures(traj, args.plots, title=None):
+        ctl = scenario.control
+        targets = {} if ctl is None else {"target_position": ctl.position_m, "target_attitude": ctl.attitude}
+        for path in save_trajectory_figures(traj, args.plots, **targets):
             print(f"wrote figure: {os.path.abspath(path)}")
-        del name
     return 0
 
 

@@ -197,6 +197,22 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "weight_control": ("number", 1e-3),
         "samples": ("integer", 16),
     },
+    # [montecarlo] (formation_jax._dispersion): sample count, seed, keep-out radius and 1-sigma dispersions
+    "montecarlo": {
+        "samples": ("integer", 1000),
+        "seed": ("integer", 0),
+        "keep_out_radius_m": ("number", None),
+        "dispersion": ("table", None),
+    },
+    "montecarlo.dispersion": {
+        "position_m": ("vector3", [0.0, 0.0, 0.0]),
+        "velocity_m_s": ("vector3", [0.0, 0.0, 0.0]),
+        "attitude_rad": ("number", 0.0),
+        "angular_velocity_rad_s": ("number", 0.0),
+        "drag_coefficient": ("number", 0.0),
+        "mass_fraction": ("number", 0.0),
+        "inertia_fraction": ("number", 0.0),
+    },
     "simulation": {
         "duration_s": ("number", 7500.0),
         "output_step_s": ("number", 60.0),

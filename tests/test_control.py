@@ -104,8 +104,9 @@ def test_tracking_cost_is_the_time_average():
         return sc.control(t, y, leader_kinematics(y, prm), prm)
 
     F, tau = jax.vmap(u)(traj.t, traj.p, traj.v, traj.q, traj.w, traj.nu, traj.q_l, traj.w_l)
+    u2 = np.sum(np.asarray(F)[:, 0] ** 2, -1) + np.sum(np.asarray(tau)[:, 0] ** 2, -1)
     integrand = (float(w.weight_position) * np.sum(e**2, -1) + float(w.weight_attitude) * np.sum(eps**2, -1)
-                 + float(w.weight_control) * (np.sum(np.asarray(F)[:, 0] ** 2, -1) + np.sum(np.asarray(tau)[:, 0] ** 2, -1)))
+                 + float(w.weight_control) * u2)
     t = np.asarray(traj.t)
     quad = np.sum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(t)) / 600.0
     np.testing.assert_allclose(J, quad, rtol=1e-3)

@@ -36,8 +36,20 @@ def _three_panels(axes_row, t, data, labels, ylabel_fmt, follower_labels):
         ax.grid(True, alpha=0.3)
 
 
-def plot_relative_translation(traj, title: str | None = None, fig=None):
-    """Relative position p and velocity (LVLH) of every follower versus time (seed 002 Fig. 3)."""
+def _sign_continuous(q):
+    """q and -q are the same attitude: for display pick, sample by sample, the sign closest to the previous
+    one (files keep eta >= 0)."""
+    q = q.copy()
+    for i in range(1, q.shape[0]):
+        flip = np.sum(q[i] * q[i - 1], axis=-1) < 0.0
+        q[i][flip] = -q[i][flip]
+    return q
+
+
+def plot_relative_translation(traj, title: str | None = None, fig=None, target_position=None):
+    """Relative position p and velocity (LVLH) of every follower versus time (seed 002 Fig. 3).
+
+    ``target_position`` (3,), e.g. a controller's $p_d$, is drawn as dashed lines."""
     plt = _pyplot()
     t, tlabel = _time_axis(traj.t)
     p, v = np.asarray(traj.p), np.asarray(traj.v)
@@ -47,6 +59,9 @@ def plot_relative_translation(traj, title: str | None = None, fig=None):
     axes = np.asarray(axes).reshape(3, 2)
     _three_panels(axes[:, 0], t, p, ["x (radial)", "y (along-track)", "z (normal)"], "{} [m]", names)
     _three_panels(axes[:, 1], t, v, ["dx/dt", "dy/dt", "dz/dt"], "{} [m/s]", names)
+    if target_position is not None:
+        for i, ax in enumerate(axes[:, 0]):
+            ax.axhline(float(np.asarray(target_position)[i]), color="k", ls="--", lw=1, label="target")
     axes[0, 0].set_title("relative position, LVLH")
     axes[0, 1].set_title("relative velocity, LVLH")
     for ax in axes[-1]:
@@ -58,12 +73,14 @@ def plot_relative_translation(traj, title: str | None = None, fig=None):
     return fig
 
 
-def plot_relative_rotation(traj, title: str | None = None, fig=None):
-    """Relative attitude q_{lb,fb} (quaternion and roll-pitch-yaw) and omega^{fb}_{lb,fb} (seed 002 Fig. 4)."""
+def plot_relative_rotation(traj, title: str | None = None, fig=None, target_attitude=None):
+    """Relative attitude q_{lb,fb} (quaternion and roll-pitch-yaw) and omega^{fb}_{lb,fb} (seed 002 Fig. 4).
+
+    ``target_attitude`` (4,), e.g. a controller's $q_d$, is drawn as dashed lines (with eta >= 0)."""
     plt = _pyplot()
     t, tlabel = _time_axis(traj.t)
-    q, w = np.asarray(traj.q), np.asarray(traj.w)
-    eul = np.degrees(np.asarray(quat_to_euler(traj.q)))
+    q, w = _sign_continuous(np.asarray(traj.q)), np.asarray(traj.w)
+    eul = np.degrees(np.unwrap(np.asarray(quat_to_euler(traj.q)), axis=0))
     n = q.shape[1]
     fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
     comp = ["eta", "eps1", "eps2", "eps3"]
@@ -74,8 +91,14 @@ def plot_relative_rotation(traj, title: str | None = None, fig=None):
             axes[1].plot(t, eul[:, j, i], label=name + (f" (f{j})" if n > 1 else ""))
         for i, name in enumerate(["x", "y", "z"]):
             axes[2].plot(t, w[:, j, i], label=f"w_{name}" + (f" (f{j})" if n > 1 else ""))
-    axes[0].set_ylabel("q_{lb,fb} [-]")
-    axes[1].set_ylabel("roll, pitch, yaw [deg]")
+    if target_attitude is not None:
+        qd = np.asarray(target_attitude, dtype=float)
+        if np.dot(qd, q[-1, 0]) < 0:  # the sign the display converged to
+            qd = -qd
+        for i in range(4):
+            axes[0].axhline(qd[i], color=f"C{i}", ls="--", lw=1)
+    axes[0].set_ylabel("q_{lb,fb} [-] (sign continuous)")
+    axes[1].set_ylabel("roll, pitch, yaw [deg] (unwrapped)")
     axes[2].set_ylabel("omega^{fb}_{lb,fb} [rad/s]")
     axes[2].set_xlabel(tlabel)
     for ax in axes:
@@ -87,13 +110,16 @@ def plot_relative_rotation(traj, title: str | None = None, fig=None):
     return fig
 
 
-def save_trajectory_figures(traj, directory: str | os.PathLike = ".", title: str | None = None) -> list[str]:
-    """Write both figures as PNG into ``directory``; returns their paths."""
+def save_trajectory_figures(traj, directory: str | os.PathLike = ".", title: str | None = None,
+                            target_position=None, target_attitude=None) -> list[str]:
+    """Write both figures as PNG into ``directory``; returns their paths. Targets (dashed) are optional."""
     plt = _pyplot()
     os.makedirs(directory, exist_ok=True)
     paths = []
-    for fn, name in ((plot_relative_translation, FIG_TRANSLATION), (plot_relative_rotation, FIG_ROTATION)):
-        fig = fn(traj, title=title)
+    figs = ((lambda: plot_relative_translation(traj, title=title, target_position=target_position), FIG_TRANSLATION),
+            (lambda: plot_relative_rotation(traj, title=title, target_attitude=target_attitude), FIG_ROTATION))
+    for make, name in figs:
+        fig = make()
         path = os.path.join(os.fspath(directory), name)
         fig.savefig(path, dpi=120)
         plt.close(fig)
