@@ -7,6 +7,8 @@ import os
 import sys
 import time
 
+from . import _cli_montecarlo
+
 
 def _enable_x64() -> None:
     import jax
@@ -61,6 +63,7 @@ def _build_parser() -> argparse.ArgumentParser:
                     "(the last number of the output).",
     )
     cost.add_argument("scenario", help="scenario TOML file with a [control] section")
+    _cli_montecarlo.add_parser(sub)
     return parser
 
 
@@ -170,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
             return _tune(args)
         if args.command == "cost":
             return _cost(args)
+        if args.command == "montecarlo":
+            return _cli_montecarlo.run(args)
         parser.error(f"unknown command {args.command}")
     except (ScenarioError, CommandError) as err:
         print(f"formation-jax: error: {err}", file=sys.stderr)

@@ -1,0 +1,73 @@
+"""The ``formation-jax montecarlo`` command: a batch Monte Carlo of a scenario's ``[montecarlo]`` dispersions."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``montecarlo`` subcommand to ``subparsers`` (from ``ArgumentParser.add_subparsers``)."""
+    mc = subparsers.add_parser(
+        "montecarlo",
+        help="run a batch Monte Carlo of a scenario's [montecarlo] dispersions and write an .npz and figures",
+        description=(
+            "Draw the dispersed samples of SCENARIO's [montecarlo] section (sample k from fold_in(key(seed), k)), "
+            "integrate them in chunks sharded over every device, and write an .npz with the drawn inputs, final "
+            "states, minimum separations and status of every sample and the position-error statistics over time; "
+            "print a summary and write two figures (dispersion envelopes, final-position scatter in LVLH). "
+            "The same command gives the same file."
+        ),
+    )
+    mc.add_argument("scenario", help="scenario TOML file with a [montecarlo] section")
+    mc.add_argument("--out", required=True, metavar="FILE.npz", help="results file to write")
+    mc.add_argument("--samples", type=int, default=None, help="number of samples (default: montecarlo.samples)")
+    mc.add_argument("--seed", type=int, default=None, help="random seed (default: montecarlo.seed)")
+    mc.add_argument("--chunk", type=int, default=None,
+                    help="samples per compiled batch (default: min(samples, 1024)); bounds memory")
+    mc.add_argument("--stepping", choices=("independent", "shared"), default="independent",
+                    help="independent: every sample keeps its own adaptive steps (default); shared: one step size "
+                         "per chunk, error norm the maximum over samples (faster, equal to tolerance)")
+    mc.add_argument("--max-steps", type=int, default=None,
+                    help="solver step limit per sample (default: the scenario's simulation.max_steps)")
+    mc.add_argument("--plots", default=".", metavar="DIR", help="folder for the figures (default: the working folder)")
+    mc.add_argument("--no-plots", action="store_true", help="do not write figures")
+    mc.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    return mc
+
+
+def run(args) -> int:
+    """Run the command (float64 already enabled by the caller). Bad input raises ``ScenarioError`` or the
+    command's ``CommandError``, which ``formation_jax._cli.main`` prints as one line (exit status 2)."""
+    from ._cli import CommandError
+    from ._montecarlo import monte_carlo
+    from ._scenario import ScenarioError, load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if scenario.montecarlo is None:
+        raise ScenarioError(f"{args.scenario}: montecarlo: a [montecarlo] section is required "
+                            "(samples, seed, [montecarlo.dispersion])")
+    for flag, value, low in (("--samples", args.samples, 1), ("--chunk", args.chunk, 1),
+                             ("--max-steps", args.max_steps, 1), ("--seed", args.seed, 0)):
+        if value is not None and value < low:
+            raise CommandError(f"{flag} must be >= {low}, got {value}")
+    if args.seed is not None and args.seed >= 2**63:
+        raise CommandError(f"--seed must be < 2**63, got {args.seed}")
+    t0 = time.perf_counter()
+    result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
+                         progress=not args.no_progress, stepping=args.stepping, max_steps=args.max_steps)
+    elapsed = time.perf_counter() - t0
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    result.to_npz(args.out)
+    print(result.summary())
+    print()
+    print(f"{result.samples} samples in {elapsed:.1f} s (compilation included)")
+    print(f"wrote results: {os.path.abspath(args.out)}")
+    if not args.no_plots:
+        from .plots import save_montecarlo_figures
+
+        for path in save_montecarlo_figures(result, args.plots):
+            print(f"wrote figure: {os.path.abspath(path)}")
+    return 0
