@@ -41,15 +41,20 @@ def smooth_limit(u: Float[Array, "3"], u_max) -> Float[Array, "3"]:
 
 
 class AbstractController(eqx.Module):
-    """Base class. Concrete controllers are final and implement :meth:`law` for one follower."""
+    """Base class holding the target and the gains; concrete controllers are final and implement
+    :meth:`law` for one follower.
 
-    position_m: eqx.AbstractVar[Float[Array, "3"]]
-    velocity_m_s: eqx.AbstractVar[Float[Array, "3"]]
-    attitude: eqx.AbstractVar[Float[Array, "4"]]
-    kp: eqx.AbstractVar[Float[Array, "6"]]
-    kd: eqx.AbstractVar[Float[Array, "6"]]
-    max_force_N: eqx.AbstractVar[Float[Array, ""] | None]
-    max_torque_Nm: eqx.AbstractVar[Float[Array, ""] | None]
+    ``kp``, ``kd``: translation x, y, z [N/m, N s/m] then rotation x, y, z [N m, N m s]; ``max_force_N``,
+    ``max_torque_Nm``: smooth actuator limits (None: unlimited).
+    """
+
+    position_m: Float[Array, "3"]
+    velocity_m_s: Float[Array, "3"]
+    attitude: Float[Array, "4"]
+    kp: Float[Array, "6"]
+    kd: Float[Array, "6"]
+    max_force_N: Float[Array, ""] | None = None
+    max_torque_Nm: Float[Array, ""] | None = None
 
     @abc.abstractmethod
     def law(self, p, v, q, w, m_f, J_f, J_f_inv, lk, prm, wl_fb, wl_dot_fb):

@@ -11,7 +11,6 @@ $\dot\epsilon_e = \tfrac12(\eta_e I + S(\epsilon_e))\omega$ (the desired frame i
 """
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
 
 from .._linalg import skew
 from .._rotation import C_r, n_r
@@ -20,15 +19,7 @@ from .base import AbstractController, attitude_error
 
 
 class PassivityController(AbstractController):
-    """Slotine-Li passivity-based tracking; gains as in :class:`PDController`."""
-
-    position_m: Float[Array, "3"]
-    velocity_m_s: Float[Array, "3"]
-    attitude: Float[Array, "4"]
-    kp: Float[Array, "6"]
-    kd: Float[Array, "6"]
-    max_force_N: Float[Array, ""] | None = None
-    max_torque_Nm: Float[Array, ""] | None = None
+    """Slotine-Li passivity-based tracking (fields: :class:`AbstractController`)."""
 
     def law(self, p, v, q, w, m_f, J_f, J_f_inv, lk, prm, wl_fb, wl_dot_fb):
         lam = self.kp / self.kd

@@ -7,7 +7,6 @@ With the terms compensated, each axis of eq. (31) becomes $m\ddot e + K_d\dot e 
 """
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
 
 from .._rotation import C_r, n_r
 from .._translation import relative_acceleration
@@ -15,16 +14,7 @@ from .base import AbstractController, attitude_error
 
 
 class PDController(AbstractController):
-    """PD tracking of a relative pose. ``kp``, ``kd``: translation x, y, z [N/m, N s/m] then rotation
-    x, y, z [N m, N m s]."""
-
-    position_m: Float[Array, "3"]
-    velocity_m_s: Float[Array, "3"]
-    attitude: Float[Array, "4"]
-    kp: Float[Array, "6"]
-    kd: Float[Array, "6"]
-    max_force_N: Float[Array, ""] | None = None
-    max_torque_Nm: Float[Array, ""] | None = None
+    """PD tracking of a relative pose (fields: :class:`AbstractController`)."""
 
     def law(self, p, v, q, w, m_f, J_f, J_f_inv, lk, prm, wl_fb, wl_dot_fb):
         # C_t v + D_t p + n_t = -m_f * (free relative acceleration), eq. (19)
