@@ -86,7 +86,7 @@ def status_message(code: int) -> str:
         return "non-finite output"
     if code == STATUS_BELOW_SURFACE:
         return "follower below the Earth's surface"
-    names = {i: n for n, i in ((n, diffrax.RESULTS[n]._value) for n in diffrax.RESULTS._name_to_item)}
+    names = {int(getattr(diffrax.RESULTS, n)._value): n for n in diffrax.RESULTS._name_to_item}
     return names.get(code, f"code {code}").replace("_", " ")
 
 
