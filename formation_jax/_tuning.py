@@ -23,6 +23,16 @@ def with_gains(scenario: Scenario, kp, kd) -> Scenario:
     return eqx.tree_at(lambda s: (s.control.kp, s.control.kd), scenario, (kp, kd))
 
 
+def dispersed_scenarios(scenario: Scenario, samples: int) -> Scenario:
+    """The first ``samples`` Monte Carlo samples of ``scenario``'s ``[montecarlo]`` dispersions, stacked along
+    a leading axis (sample k as in :func:`formation_jax.monte_carlo`)."""
+    from ._dispersion import draw_inputs, sample_key, with_inputs
+
+    mc = scenario.montecarlo
+    keys = jax.vmap(lambda k: sample_key(mc.seed, k))(jnp.arange(samples))
+    return jax.vmap(lambda key: with_inputs(scenario, draw_inputs(scenario, mc.dispersion, key)))(keys)
+
+
 def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float | None = None,
          optimizer: optax.GradientTransformation | None = None,
          dispersed: Callable[[Scenario, int], Scenario] | None = None, samples: int | None = None,
@@ -34,7 +44,9 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
         steps, learning_rate, samples: default from the scenario's ``[tuning]`` section.
         optimizer: an optax transformation on the log-gains; default ``optax.adam(learning_rate)``.
         dispersed: optional ``(scenario, samples) -> batched scenario`` (leading sample axis) giving the
-            dispersed scenarios averaged at each step; default: the nominal scenario only.
+            dispersed scenarios averaged at each step; default: :func:`dispersed_scenarios` (the first
+            ``samples`` Monte Carlo samples) when the scenario has a ``[montecarlo]`` section, else the
+            nominal scenario only.
         progress: show a progress bar (tqdm).
         callback: called as ``callback(step, J)`` with the cost of the gains before each update.
 
@@ -53,6 +65,8 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
         raise ValueError(f"steps must be >= 0, got {steps}")
     optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
 
+    if dispersed is None and scenario.montecarlo is not None:
+        dispersed = dispersed_scenarios
     batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
 
     def loss(theta):
