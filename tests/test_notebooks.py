@@ -30,6 +30,7 @@ TIMEOUT_S = 600
 
 SMALL_PARAMETERS: dict[str, str] = {
     "01_seed_scenario.ipynb": "DURATION_S = 600.0\nOUTPUT_STEP_S = 60.0",
+    "02_monte_carlo.ipynb": "SAMPLES = 16\nDURATION_S = 600.0",
 }
 """Source of the ``parameters`` cell, per notebook file name, for the test run."""
 
