@@ -23,6 +23,12 @@ from ._constants import R_EARTH
 from ._perturbations.atmosphere import ATMOSPHERES
 
 ATTITUDE_MODES = ("free", "lvlh")
+MODELS = ("relative", "absolute", "relative-eci")
+"""``[simulation] model``: seed 002's relative model in LVLH (:mod:`formation_jax._dynamics`), the absolute
+formation equation of seed 000 (:mod:`formation_jax._absolute`), or seed 002's ECI form
+(:mod:`formation_jax._relative_eci`)."""
+FORMS = (1, 2, 3, 4)
+"""``[simulation] form`` (model "absolute"): seed 000's forms 1 (eq. 17) to 4 (eq. 41)."""
 
 
 class ScenarioError(ValueError):
@@ -42,12 +48,15 @@ class Orbit(eqx.Module):
 
 class Leader(eqx.Module):
     """The leader spacecraft. ``attitude`` is $q_{l,lb}$ and ``angular_velocity_rad_s`` is
-    $\\omega^{lb}_{l,lb}$, both at t = 0."""
+    $\\omega^{lb}_{l,lb}$, both at t = 0. ``reference_point_body_m``: the position of the body point o
+    relative to the centre of mass, body components ($r_{o/c} = -r_{c/o}$ of seed 000); used by
+    ``model = "absolute"`` with forms 3 and 4."""
 
     mass_kg: Float[Array, ""]
     inertia_kg_m2: Float[Array, "3 3"]
     attitude: Float[Array, 4]
     angular_velocity_rad_s: Float[Array, 3]
+    reference_point_body_m: Float[Array, 3]
     attitude_mode: str = eqx.field(static=True, default="free")
 
 
@@ -57,6 +66,8 @@ class Followers(eqx.Module):
     ``position_m``, ``velocity_m_s``: $p$ and $\\dot p$ in LVLH; ``attitude``: $q_{lb,fb}$;
     ``angular_velocity_rad_s``: $\\omega^{fb}_{lb,fb}$ (all at t = 0). Open-loop inputs:
     ``constant_force_lvlh_N`` (LVLH components) and ``constant_torque_body_Nm`` (follower body).
+    ``reference_point_body_m``: the body point o relative to the centre of mass, body components (as for
+    :class:`Leader`).
     """
 
     mass_kg: Float[Array, " n"]
@@ -68,6 +79,7 @@ class Followers(eqx.Module):
     velocity_m_s: Float[Array, "n 3"]
     attitude: Float[Array, "n 4"]
     angular_velocity_rad_s: Float[Array, "n 3"]
+    reference_point_body_m: Float[Array, "n 3"]
 
     @property
     def count(self) -> int:
@@ -87,7 +99,8 @@ class Perturbations(eqx.Module):
 
 class Simulation(eqx.Module):
     """Horizon, output grid and tolerances. Outputs at $0, \\Delta t, 2\\Delta t, \\dots \\le$ duration;
-    their count ``num_outputs`` is static (fixed when the scenario is built)."""
+    their count ``num_outputs`` is static (fixed when the scenario is built). ``model`` (one of
+    :data:`MODELS`) and ``form`` (one of :data:`FORMS`, for ``model = "absolute"``) pick the equations."""
 
     duration_s: Float[Array, ""]
     output_step_s: Float[Array, ""]
@@ -95,6 +108,8 @@ class Simulation(eqx.Module):
     atol: float = eqx.field(static=True, default=1e-10)
     num_outputs: int = eqx.field(static=True, default=0)
     max_steps: int = eqx.field(static=True, default=200_000)
+    model: str = eqx.field(static=True, default="relative")
+    form: int = eqx.field(static=True, default=1)
 
 
 class Tuning(eqx.Module):
@@ -156,6 +171,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "attitude": ("vector4", _Q_ID),
         "angular_velocity_rad_s": ("vector3", [0.0, 0.0, 0.0]),
         "attitude_mode": ("string", "free"),
+        "reference_point_body_m": ("vector3", [0.0, 0.0, 0.0]),
     },
     "followers": {
         "mass_kg": ("number", 100.0),
@@ -163,6 +179,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "drag_area_m2": ("number", 1.0),
         "constant_force_lvlh_N": ("vector3", [0.0, 0.0, 0.0]),
         "constant_torque_body_Nm": ("vector3", [0.0, 0.0, 0.0]),
+        "reference_point_body_m": ("vector3", [0.0, 0.0, 0.0]),
         "initial": ("table", None),
     },
     "followers.initial": {
@@ -219,6 +236,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "rtol": ("number", 1e-10),
         "atol": ("number", 1e-10),
         "max_steps": ("integer", 200_000),
+        "model": ("string", "relative"),
+        "form": ("integer", 1),
     },
 }
 TOP_LEVEL = ("orbit", "leader", "followers", "perturbations", "simulation", "control", "tuning")
@@ -409,6 +428,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         inertia_kg_m2=f64(_check_inertia(ctx, "leader.inertia_kg_m2", lt["inertia_kg_m2"])),
         attitude=f64(_check_unit(ctx, "leader.attitude", lt["attitude"])),
         angular_velocity_rad_s=f64(lt["angular_velocity_rad_s"]),
+        reference_point_body_m=f64(lt["reference_point_body_m"]),
         attitude_mode=mode,
     )
 
@@ -433,6 +453,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         cols["velocity_m_s"].append(init["velocity_m_s"])
         cols["attitude"].append(_check_unit(ctx, f"{pre}.initial.attitude", init["attitude"]))
         cols["angular_velocity_rad_s"].append(init["angular_velocity_rad_s"])
+        cols["reference_point_body_m"].append(f["reference_point_body_m"])
     followers = Followers(**{k: f64(np.asarray(v, dtype=np.float64)) for k, v in cols.items()})
 
     # ---- perturbations
@@ -459,12 +480,18 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     atol = _positive(ctx, "simulation.atol", st["atol"])
     if st["max_steps"] <= 0:
         raise ctx.fail("simulation.max_steps", f"must be > 0, got {st['max_steps']!r}")
+    if st["model"] not in MODELS:
+        raise ctx.fail("simulation.model", f"unknown model {st['model']!r} (known: {', '.join(MODELS)})")
+    if st["form"] not in FORMS:
+        raise ctx.fail("simulation.form", f"must be one of 1, 2, 3, 4, got {st['form']!r}")
+    if st["model"] != "absolute" and "form" in data.get("simulation", {}):
+        raise ctx.fail("simulation.form", f'only used with model = "absolute" (model is {st["model"]!r})')
     n_out = num_outputs(T, dt)
     if n_out > 10_000_000:
         raise ctx.fail("simulation.output_step_s", f"gives {n_out} output times; use a larger step")
     simulation = Simulation(
         duration_s=f64(T), output_step_s=f64(dt), rtol=rtol, atol=atol, num_outputs=n_out,
-        max_steps=st["max_steps"],
+        max_steps=st["max_steps"], model=st["model"], form=st["form"],
     )
     control = _read_control(ctx, data) if "control" in data else None
     tuning = _read_tuning(ctx, data["tuning"]) if "tuning" in data else None

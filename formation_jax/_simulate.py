@@ -51,6 +51,13 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
     prm = ModelParams.from_scenario(sc)
     if inputs is None:
         inputs = sc.control  # closed loop when the scenario has a controller
+    if sc.simulation.model != "relative":  # seed 000's absolute formation or seed 002's ECI form
+        from ._absolute import solve_absolute
+        from ._relative_eci import solve_relative_eci
+
+        engine = solve_absolute if sc.simulation.model == "absolute" else solve_relative_eci
+        return engine(sc, prm, inputs, solver=solver, adjoint=adjoint, progress_meter=progress_meter,
+                      max_steps=max_steps, throw=throw, dt0=dt0)
     sol = integrate(sc, formation_vector_field, initial_state(sc), (prm, inputs), t1=sc.simulation.duration_s,
                     ts=output_times(sc), solver=solver, adjoint=adjoint, progress_meter=progress_meter,
                     max_steps=max_steps, throw=throw, dt0=dt0)
@@ -71,6 +78,11 @@ def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None
              max_steps: int | None = None, throw: bool = True, inputs=None,
              dt0: float | None = None) -> Trajectory:
     """Simulate a formation: integrate seed 002's 6DOF relative model for every follower at once.
+
+    ``scenario.simulation.model`` picks the equations: ``"relative"`` (default, seed 002 eqs. 30-31 in LVLH),
+    ``"absolute"`` (every spacecraft as a free rigid body in ECI, seed 000 eq. 64 in ``simulation.form``
+    1 to 4, :mod:`formation_jax._absolute`) or ``"relative-eci"`` (seed 002 Sec. 3.4,
+    :mod:`formation_jax._relative_eci`). All three report the same relative coordinates.
 
     jit-compiled (one compilation per scenario structure: follower count, modes and output count),
     differentiable with respect to every floating-point leaf of ``scenario``.
