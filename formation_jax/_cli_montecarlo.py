@@ -34,16 +34,31 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     mc.add_argument("--plots", default=".", metavar="DIR", help="folder for the figures (default: the working folder)")
     mc.add_argument("--no-plots", action="store_true", help="do not write figures")
     mc.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    mc.add_argument("--distributed", action="store_true",
+                    help="call jax.distributed.initialize() first (multi-host: run the same command on every host; "
+                         "Slurm and Open MPI are detected, otherwise give the three options below); process 0 "
+                         "writes the files")
+    mc.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="with --distributed: address of process 0's coordinator")
+    mc.add_argument("--num-processes", type=int, default=None, help="with --distributed: number of processes")
+    mc.add_argument("--process-id", type=int, default=None, help="with --distributed: this process's id")
     return mc
 
 
 def run(args) -> int:
     """Run the command (float64 already enabled by the caller). Bad input raises ``ScenarioError`` or the
     command's ``CommandError``, which ``formation_jax._cli.main`` prints as one line (exit status 2)."""
+    import jax
+
     from ._cli import CommandError
     from ._montecarlo import monte_carlo
     from ._scenario import ScenarioError, load_scenario
 
+    if args.distributed:  # before any computation
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+    elif args.coordinator is not None or args.num_processes is not None or args.process_id is not None:
+        raise CommandError("--coordinator, --num-processes and --process-id need --distributed")
     scenario = load_scenario(args.scenario)
     if scenario.montecarlo is None:
         raise ScenarioError(f"{args.scenario}: montecarlo: a [montecarlo] section is required "
@@ -58,12 +73,14 @@ def run(args) -> int:
     result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
                          progress=not args.no_progress, stepping=args.stepping, max_steps=args.max_steps)
     elapsed = time.perf_counter() - t0
+    if jax.process_index() != 0:  # every process holds the whole result; one writes it
+        return 0
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
     result.to_npz(args.out)
     print(result.summary())
     print()
-    print(f"{result.samples} samples in {elapsed:.1f} s (compilation included)")
+    print(f"{result.samples} samples in {elapsed:.1f} s on {jax.device_count()} device(s) (compilation included)")
     print(f"wrote results: {os.path.abspath(args.out)}")
     if not args.no_plots:
         from .plots import save_montecarlo_figures

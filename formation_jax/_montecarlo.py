@@ -465,11 +465,15 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
 
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)
     nominal_p = nominal.p
-    seed_arr = jnp.asarray(seed, dtype=jnp.int64)
+    dispersion = mc.dispersion
+    seed_arr = np.int64(seed)
+    if jax.process_count() > 1:
+        # several processes (jax.distributed): pass host values, the same on every process, so that jit treats
+        # them as replicated over the global mesh
+        scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
 
     def dispatch(c):
-        start = jnp.asarray(c * chunk, dtype=jnp.int64)
-        return _run_chunk(scenario, mc.dispersion, seed_arr, nominal_p, start, mesh, per_device, stepping,
+        return _run_chunk(scenario, dispersion, seed_arr, nominal_p, np.int64(c * chunk), mesh, per_device, stepping,
                           solver, max_steps)
 
     bar = None
