@@ -361,7 +361,7 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
         min_separation_m=mark(jnp.min(jnp.linalg.norm(s.p, axis=-1), axis=1)),
         position_error_m=mark(jnp.linalg.norm(s.p - nominal_p, axis=-1)),
         status=status,
-        num_steps=s.num_steps.astype(jnp.int64) if jax.config.jax_enable_x64 else s.num_steps,
+        num_steps=s.num_steps.astype(jnp.int64),
     )
     return out
 
