@@ -7,9 +7,11 @@ so. The ``formation-jax`` command enables it itself.
 
 import importlib.metadata
 
+from . import _model_eci as model_eci
 from . import _orbit as orbit
 from . import _perturbations as perturbations
 from . import _quaternion as quaternion
+from . import _rigid_body as rigid_body
 from . import plots as plots
 from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController

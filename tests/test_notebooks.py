@@ -29,6 +29,7 @@ KERNEL_NAME = "python3"
 TIMEOUT_S = 600
 
 SMALL_PARAMETERS: dict[str, str] = {
+    "04_model_forms.ipynb": "DURATION_S = 600.0\nOUTPUT_STEP_S = 60.0\nN_RANDOM = 10\nOFFSET_M = 0.5",
     "01_seed_scenario.ipynb": "DURATION_S = 600.0\nOUTPUT_STEP_S = 60.0",
     "02_monte_carlo.ipynb": "SAMPLES = 16\nDURATION_S = 600.0",
 }
