@@ -31,6 +31,7 @@ TIMEOUT_S = 600
 SMALL_PARAMETERS: dict[str, str] = {
     "04_model_forms.ipynb": "DURATION_S = 600.0\nOUTPUT_STEP_S = 60.0\nN_RANDOM = 10\nOFFSET_M = 0.5",
     "01_seed_scenario.ipynb": "DURATION_S = 600.0\nOUTPUT_STEP_S = 60.0",
+    "03_gain_tuning.ipynb": "STEPS = 3\nHORIZON_S = 300.0",
     "02_monte_carlo.ipynb": "SAMPLES = 16\nDURATION_S = 600.0",
 }
 """Source of the ``parameters`` cell, per notebook file name, for the test run."""
