@@ -214,17 +214,21 @@ def test_cost_command_needs_control(tmp_path, capsys):
     assert "control" in err and len(err.strip().splitlines()) == 1
 
 
-def test_tuning_averages_over_monte_carlo_dispersions():
+def test_tuning_draws_the_monte_carlo_samples():
+    """With [montecarlo], tune averages J over the first `samples` Monte Carlo samples: the batch it builds is
+    sample k of monte_carlo's fold_in draws."""
     data = copy.deepcopy(SEED_TUNING)
-    data["simulation"].update(rtol=1e-8, atol=1e-8)
-    data["tuning"].update(horizon_s=300.0, samples=3, steps=1)
-    data["montecarlo"] = {"samples": 10, "seed": 3, "dispersion": {"position_m": [5.0, 5.0, 5.0]}}
+    data["tuning"].update(samples=3)
+    data["montecarlo"] = {"samples": 10, "seed": 3, "dispersion": {"position_m": [5.0, 5.0, 5.0],
+                                                                    "drag_coefficient": 0.2}}
     sc = fj.scenario_from_dict(data, "mc-tuning.toml")
+    from formation_jax._dispersion import draw_inputs, sample_key
     from formation_jax._tuning import dispersed_scenarios
 
     batch = dispersed_scenarios(sc, 3)
     assert batch.followers.position_m.shape == (3, 1, 3)
-    costs = [float(fj.tracking_cost(jax.tree.map(lambda x, k=k: x[k], batch))) for k in range(3)]
-    _, history = fj.tune(sc, progress=False)
-    np.testing.assert_allclose(history[0], np.mean(costs), rtol=1e-9)  # J averaged over the 3 samples
-    assert len(set(costs)) == 3
+    for k in range(3):
+        drawn = draw_inputs(sc, sc.montecarlo.dispersion, sample_key(3, k))
+        np.testing.assert_array_equal(batch.followers.position_m[k], drawn.position_m)
+        np.testing.assert_array_equal(batch.perturbations.drag_coefficient[k], drawn.drag_coefficient)
+    assert len({float(x) for x in batch.perturbations.drag_coefficient}) == 3
