@@ -29,8 +29,10 @@ $\tilde q = [0; q_a]$ (the seed's semi-definiteness). Its equation fixes $J^\dag
 seventh, $q_a\cdot\ddot q_a$, comes from the unit-norm constraint $c = (|q_a|^2 - 1)/2 = 0$, here with
 critically damped Baumgarte stabilisation $\ddot c + 2k\dot c + k^2 c = 0$ (k of the relative model's
 quaternion stabilisation): $\sigma = q_a\cdot\ddot q_a = -|\dot q_a|^2 - 2k\,q_a\cdot\dot q_a - k^2 c$. Since
-$\tilde q^T M_\gamma = 0$ and $\tilde q^T J^{\dagger T} = 0$, the single positive-definite solve
-$(M_\gamma + \tilde q\tilde q^T)\ddot\gamma = \mathrm{rhs} + \tilde q\,\sigma$ gives both exactly.
+$\tilde q^T M_\gamma = 0$ and $\tilde q^T J^{\dagger T} = 0$, the single positive-definite system
+$(M_\gamma + \tilde q\tilde q^T)\ddot\gamma = \mathrm{rhs} + \tilde q\,\sigma$ gives both exactly. It is solved in
+closed form (:func:`solve_constrained`): $M_\gamma = \mathrm{diag}(m_f 1, 16\,T J_f T^T)$, and with
+$E = [2T(q_a), q_a]$, $E^T E = |q_a|^2 1$, the rotation block is $E\,\mathrm{diag}(4 J_f, 1) E^T$.
 
 The leader (true anomaly, $q_{l,lb}$, $\omega^{lb}_{i,lb}$) is integrated as in the relative model, and the
 output is converted to the relative coordinates of :class:`Trajectory`.
@@ -50,7 +52,7 @@ from ._dynamics import (
     leader_kinematics,
 )
 from ._model import C_6dof, D_6dof, M_f, n_6dof
-from ._model_eci import C_gamma, D_gamma, J_dagger, J_dagger_dot, M_gamma, n_gamma
+from ._model_eci import C_gamma, D_gamma, J_dagger, J_dagger_dot, n_gamma
 from ._orbit import R_i_l
 from ._perturbations.gravity_gradient import gravity_gradient_torque
 from ._quaternion import quat_canonical, quat_rotate_inverse, quat_T
@@ -92,6 +94,19 @@ def _x2(R_l_i, nu_dot, p_i, q, p_i_dot, q_dot):
     return p, x2
 
 
+def solve_constrained(m, J_inv, q, x):
+    r"""$\ddot\gamma = (M_\gamma + \tilde q\tilde q^T)^{-1} x$, $\tilde q = [0; q]$, in closed form.
+
+    $M_\gamma = J^{\dagger T} M_f J^\dagger = \mathrm{diag}(m 1, 16\,T(q) J T(q)^T)$ ($R R^T = 1$). With
+    $E = [2T(q), q]$ (4 x 4), $E^T E = |q|^2 1$ (for any q), so $16 T J T^T + q q^T = E\,\mathrm{diag}(4J, 1)E^T$
+    and its inverse is $E\,\mathrm{diag}(J^{-1}/4, 1)E^T/|q|^4$. Equals the dense solve (tested).
+    """
+    E = jnp.concatenate([2.0 * quat_T(q), q[:, None]], axis=1)
+    y = E.T @ x[3:]
+    z = jnp.concatenate([0.25 * (J_inv @ y[:3]), y[3:]])
+    return jnp.concatenate([x[:3] / m, (E @ z) / jnp.dot(q, q) ** 2])
+
+
 def relative_state(y: ECIState, ep: ECIParams) -> FormationState:
     """The relative model's state $(p, v, q_a, \\omega)$ recovered from $(\\gamma, \\dot\\gamma)$."""
     prm = ep.model
@@ -119,7 +134,7 @@ def relative_eci_vector_field(t, y: ECIState, args) -> ECIState:
         ef, et = inputs(t, ys, lk, prm)
     k = QUATERNION_STABILIZATION
 
-    def one(p_i, q, p_i_dot, q_dot, p, v, w, m, J, force, torque, ballistic):
+    def one(p_i, q, p_i_dot, q_dot, p, v, w, m, J, J_inv, force, torque, ballistic):
         gamma = jnp.concatenate([p_i, q])
         gamma_dot = jnp.concatenate([p_i_dot, q_dot])
         Jd = J_dagger(R, q)  # eq. 34 (corrected)
@@ -147,11 +162,11 @@ def relative_eci_vector_field(t, y: ECIState, args) -> ECIState:
         q_t = jnp.concatenate([jnp.zeros(3, q.dtype), q])
         c = 0.5 * (jnp.dot(q, q) - 1.0)
         sigma = -jnp.dot(q_dot, q_dot) - 2.0 * k * jnp.dot(q, q_dot) - k * k * c
-        gamma_ddot = jnp.linalg.solve(M_gamma(Jd, M) + jnp.outer(q_t, q_t), rhs + q_t * sigma)
+        gamma_ddot = solve_constrained(m, J_inv, q, rhs + q_t * sigma)  # = (M_gamma + q_t q_t^T)^{-1} (...)
         return gamma_ddot[:3], gamma_ddot[3:]
 
     p_i_ddot, q_ddot = jax.vmap(one)(
-        y.p_i, y.q, y.p_i_dot, y.q_dot, ys.p, ys.v, ys.w, prm.m_f, prm.J_f, prm.force_lvlh + ef,
+        y.p_i, y.q, y.p_i_dot, y.q_dot, ys.p, ys.v, ys.w, prm.m_f, prm.J_f, prm.J_f_inv, prm.force_lvlh + ef,
         prm.torque_fb + et, prm.ballistic)
     return ECIState(nu=lk.nu_dot, q_l=lk.q_l_dot, w_l=lk.w_l_state_dot, p_i=y.p_i_dot, q=y.q_dot,
                     p_i_dot=p_i_ddot, q_dot=q_ddot)

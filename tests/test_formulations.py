@@ -181,6 +181,24 @@ def test_vector_field_gradients(config):
                             _relative_eci.relative_eci_initial_state(sc, ep), ep)
 
 
+def test_constrained_solve_is_the_dense_solve():
+    """relative-eci's closed-form (M_gamma + q_t q_t^T)^{-1}, for a unit and for slightly non-unit q."""
+    rng = np.random.default_rng(3)
+    for scale in (1.0, 1.0 + 1e-6, 0.999):
+        A = rng.normal(size=(3, 3))
+        J = jnp.asarray(A @ A.T + 0.05 * np.eye(3))
+        q = rng.normal(size=4)
+        q = jnp.asarray(scale * q / np.linalg.norm(q))
+        q_R = rng.normal(size=4)
+        R = fj.quaternion.quat_to_matrix(jnp.asarray(q_R / np.linalg.norm(q_R)))
+        m = 80.0
+        Mg = fj.model_eci.M_gamma(fj.model_eci.J_dagger(R, q), fj.M_f(m, J))
+        q_t = jnp.concatenate([jnp.zeros(3), q])
+        x = jnp.asarray(rng.normal(size=7))
+        np.testing.assert_allclose(np.asarray(_relative_eci.solve_constrained(m, jnp.linalg.inv(J), q, x)),
+                                   np.asarray(jnp.linalg.solve(Mg + jnp.outer(q_t, q_t), x)), rtol=1e-10)
+
+
 # ---- the vector fields agree with the relative model's at the same physical state
 
 
