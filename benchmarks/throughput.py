@@ -18,6 +18,10 @@ Usage (from the repository root)::
     python benchmarks/throughput.py --quick            # smoke run, small batches, ~1 min
     python benchmarks/throughput.py                    # batches 1, 64, 1024, Dopri8
     python benchmarks/throughput.py --solver dopri8,tsit5,dopri5 --scipy-samples 50
+    python benchmarks/throughput.py --models relative,relative-eci,absolute:1,absolute:4 --solver tsit5
+
+``--models`` runs the same batches with each formulation (``[simulation] model``; ``absolute:N`` for form N,
+``absolute`` = form 1): speed and the error against the same reference side by side.
 
 Results go to ``benchmarks/results/throughput.json`` (``--out``).
 """
@@ -77,6 +81,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated time [s] (default 7500)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the initial-position offsets")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON results (default {DEFAULT_OUT})")
+    ap.add_argument("--models", default="relative",
+                    help="formulations, comma-separated: relative, relative-eci, absolute (form 1) or absolute:N "
+                         "for form N (default relative)")
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: batches 1,8, 2 repeats, 2 scipy samples (explicit flags still win)")
     args = ap.parse_args(argv)
@@ -99,6 +106,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     unknown = [s for s in args.solvers if s not in SOLVERS]
     if unknown or not args.solvers:
         ap.error(f"--solver: unknown {unknown} (known: {', '.join(SOLVERS)})")
+    args.model_list = []
+    for m in (m.strip().lower() for m in args.models.split(",") if m.strip()):
+        name, _, form = m.partition(":")
+        if name not in ("relative", "relative-eci", "absolute") or (form and (name != "absolute"
+                                                                            or form not in ("1", "2", "3", "4"))):
+            ap.error(f"--models: unknown {m!r} (known: relative, relative-eci, absolute, absolute:1 .. absolute:4)")
+        args.model_list.append((m if name != "absolute" else f"absolute:{form or 1}", name,
+                                int(form or 1)))
+    if not args.model_list:
+        ap.error("--models: give at least one")
     if args.scipy_samples < 1 or args.repeats < 1:
         ap.error("--scipy-samples and --repeats must be >= 1")
     if not (args.rtol > 0 and args.atol > 0):
@@ -118,6 +135,11 @@ def benchmark_scenario(duration_s: float, rtol: float, atol: float) -> fj.Scenar
                               rtol=rtol, atol=atol)
     pert = dataclasses.replace(sc.perturbations, j2=True, drag=True)
     return dataclasses.replace(sc, simulation=sim, perturbations=pert)
+
+
+def with_model(sc: fj.Scenario, model: str, form: int) -> fj.Scenario:
+    """The scenario integrated with another formulation (``[simulation] model`` and ``form``)."""
+    return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, model=model, form=form))
 
 
 def with_tolerance(sc: fj.Scenario, tol: float) -> fj.Scenario:
@@ -277,20 +299,20 @@ def print_table(rows: list[dict], scipy_res: dict, check: dict, settings: dict, 
           + (f" (load average {load[0]:.2f} at start)" if load else "")
           + f", jax {info['versions']['jax']}, diffrax {info['versions']['diffrax']}")
     print()
-    head = (f"{'solver':<8} {'batch':>6} {'compile s':>10} {'wall s':>10} {'orbits/s':>10} "
+    head = (f"{'model':<12} {'solver':<8} {'batch':>6} {'compile s':>10} {'wall s':>10} {'orbits/s':>10} "
             f"{'us/formation':>13} {'vs scipy':>9} {'cpu us/f':>9} {'steps':>7} {'f-evals':>8} "
             f"{'|dp| vs ref m':>14} {'status':>8}")
     print(head)
     print("-" * len(head))
     for r in rows:
         status = "ok" if r["members_failed"] == 0 else f"{r['members_failed']} fail"
-        print(f"{r['solver']:<8} {r['batch']:>6} {r['compile_s']:>10.2f} {_fmt(r['wall_s']):>10} "
+        print(f"{r['model']:<12} {r['solver']:<8} {r['batch']:>6} {r['compile_s']:>10.2f} {_fmt(r['wall_s']):>10} "
               f"{_fmt(r['formation_orbits_per_s']):>10} {_fmt(r['us_per_formation']):>13} "
               f"{r['speedup_vs_scipy']:>8.1f}x {_fmt(r['cpu_us_per_formation']):>9} "
               f"{r['num_steps_mean']:>7.1f} {r['f_evals_est']:>8.0f} {_fmt(r['p_error_vs_ref_m']):>14} "
               f"{status:>8}")
     s = scipy_res
-    print(f"{'scipy':<8} {'1':>6} {'-':>10} {_fmt(s['us_per_formation'] / 1e6):>10} "
+    print(f"{'relative':<12} {'scipy':<8} {'1':>6} {'-':>10} {_fmt(s['us_per_formation'] / 1e6):>10} "
           f"{_fmt(s['formations_per_s']):>10} {_fmt(s['us_per_formation']):>13} {1.0:>8.1f}x "
           f"{_fmt(s['cpu_us_per_formation']):>9} {s['accepted_steps_mean']:>7.1f} {s['nfev_mean']:>8.0f} "
           f"{_fmt(s['p_error_vs_ref_m']):>14} {'ok':>8}")
@@ -328,6 +350,7 @@ def main(argv=None) -> int:
         "duration_s": args.duration, "rtol": args.rtol, "atol": args.atol,
         "num_outputs": sc.simulation.num_outputs,
         "batches": args.batch_sizes, "solvers": args.solvers, "repeats": args.repeats,
+        "models": [label for label, _, _ in args.model_list],
         "scipy_method": args.scipy_method, "scipy_samples": args.scipy_samples,
         "initial_position_spread_m": SPREAD_M, "seed": args.seed,
         "reference_tol": reference_tol, "quick": args.quick,
@@ -360,17 +383,18 @@ def main(argv=None) -> int:
 
     # formation_jax, batched.
     rows = []
-    for name in args.solvers:
+    for (label, model_name, form), name in ((m, s) for m in args.model_list for s in args.solvers):
         solver = SOLVERS[name]()
         tableau = getattr(type(solver), "tableau", None)
         evals_per_step = (len(tableau.c) + 1 - int(tableau.fsal)) if tableau is not None else None
-        run = batched_solver(sc, solver)
+        run = batched_solver(with_model(sc, model_name, form), solver)
         for b in args.batch_sizes:
-            print(f"{name}: batch {b} ...", flush=True)
+            print(f"{label} {name}: batch {b} ...", flush=True)
             p0 = jnp.asarray(p0_all[:b])
             r = time_jax_batch(run, p0, args.repeats)
             p_final = r.pop("_p_final")
             r.update({
+                "model": label,
                 "solver": name,
                 "solver_class": type(solver).__name__,
                 "batch": b,
@@ -383,7 +407,7 @@ def main(argv=None) -> int:
                 "f_evals_est": r["num_steps_mean"] * evals_per_step if evals_per_step else float("nan"),
                 "p_error_vs_ref_m": float(np.linalg.norm(p_final[0] - p_ref)),
             })
-            if b == max(args.batch_sizes) and name == args.solvers[0]:
+            if b == max(args.batch_sizes) and name == args.solvers[0] and label == args.model_list[0][0]:
                 k = min(b, args.scipy_samples)
                 scipy_res["max_p_diff_vs_jax_m"] = float(
                     np.max(np.linalg.norm(p_final[:k] - scipy_res["_p_final"][:k], axis=-1)))
