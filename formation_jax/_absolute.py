@@ -1,8 +1,11 @@
 r"""The absolute formation engine: the leader and every follower as free rigid bodies, seed 000 eq. (64).
 
 ``[simulation] model = "absolute"``. Each spacecraft obeys $M_i \dot V_i + C_i V_i = F_i$ (eq. 59) in the
-form chosen by ``[simulation] form``, and the stacked formation equation $M \dot V + C V = F$ (eqs. 60-64,
-:func:`formation_jax._rigid_body.formation_acceleration`) gives all accelerations at once:
+form chosen by ``[simulation] form``, and the stacked formation equation $M \dot V + C V = F$ (eqs. 60-64)
+gives all accelerations at once. M is block diagonal and each block is $M_o = T^T M_c T$ (eq. 30), so eq. 64 is
+solved block by block as $\dot V_i = T^{-1} M_c^{-1} T^{-T} (F_i - C_i V_i)$ with $T^{-1} = T(-r_{c/o})$ and the
+precomputed $J_c^{-1}$: the same result as the LU solve of
+:func:`formation_jax._rigid_body.formation_acceleration` (tested) without a linear solve per body and step.
 
 | form | point | derivative, components | $M_i$ | $C_i$ |
 | --- | --- | --- | --- | --- |
@@ -72,10 +75,8 @@ from ._rigid_body import (
     coriolis_c3_ss,
     coriolis_c4_ss,
     force_com_to_point,
-    formation_acceleration,
     spatial_inertia_com,
     spatial_inertia_point,
-    unstack,
 )
 from ._scenario import Scenario
 from ._trajectory import Trajectory
@@ -109,6 +110,7 @@ class AbsoluteParams(eqx.Module):
     raan: Float[Array, ""]
     m: Float[Array, " N"]
     J: Float[Array, "N 3 3"]
+    J_inv: Float[Array, "N 3 3"]
     r_c_o: Float[Array, "N 3"]
     form: int = eqx.field(static=True)
 
@@ -123,6 +125,7 @@ class AbsoluteParams(eqx.Module):
             raan=sc.orbit.raan_rad,
             m=jnp.concatenate([sc.leader.mass_kg[None], prm.m_f]),
             J=jnp.concatenate([prm.J_l[None], prm.J_f]),
+            J_inv=jnp.concatenate([prm.J_l_inv[None], prm.J_f_inv]),
             r_c_o=-scale * r_o_c,
             form=form,
         )
@@ -187,8 +190,8 @@ def _leader(y: AbsoluteState, b: _Bodies, ap: AbsoluteParams) -> _Leader:
     e_t = jnp.cross(e_h, e_r)
     w = b.w_eci[0]
     if prm.attitude_mode == "free":
-        J_i = b.R[0] @ prm.J_l @ b.R[0].T
-        w_dot = -jnp.linalg.solve(J_i, jnp.cross(w, J_i @ w))
+        w_b = b.R[0].T @ w
+        w_dot = -b.R[0] @ (prm.J_l_inv @ jnp.cross(w_b, prm.J_l @ w_b))  # torque-free Euler, body -> ECI
     else:  # held in LVLH: omega_{i,lb} = omega_{i,l} = h / r^2, whose rate is -2 (r . v) / r^2 omega_{i,l}
         w_dot = -2.0 * jnp.dot(r_c, v_c) / r2 * (h / r2)
     return _Leader(r_c=r_c, v_c=v_c, R_i_l=jnp.stack([e_r, e_t, e_h]), nu_dot=jnp.sqrt(jnp.sum(h * h)) / r2,
@@ -251,6 +254,17 @@ def _body_model(form: int, m, J_b, r_c_o_b, R, w, v):
     return M, C, jnp.concatenate([w, v])
 
 
+def spatial_solve(J_inv, m, r_c_o, x):
+    r"""$M^{-1} x$ for the spatial inertia $M = T^T M_c T$ about o (eq. 30; $M_c$ for $r_{c/o} = 0$).
+
+    $M^{-1} = T^{-1} M_c^{-1} T^{-T}$ with $T^{-1} = T(-r_{c/o})$ (eq. 28) and $M_c^{-1} = \mathrm{diag}(J_c^{-1},
+    1/m)$: $\dot\omega = J_c^{-1}(x_1 - r_{c/o}\times x_2)$, $a = r_{c/o}\times\dot\omega + x_2/m$. All in one
+    set of components (those of ``J_inv`` and ``r_c_o``).
+    """
+    w_dot = J_inv @ (x[:3] - jnp.cross(r_c_o, x[3:]))
+    return jnp.concatenate([w_dot, jnp.cross(r_c_o, w_dot) + x[3:] / m])
+
+
 def _to_point_and_components(ap: AbsoluteParams, R, r_c_o_b, F_c_eci):
     """The spatial force about the body's point (eq. 27 for forms 3, 4) in the form's components.
 
@@ -304,7 +318,12 @@ def absolute_vector_field(t, y: AbsoluteState, args) -> AbsoluteState:
     F_i = jax.vmap(lambda R, r, F: _to_point_and_components(ap, R, r, F))(b.R, ap.r_c_o, F_c)
     M_i, C_i, V_i = jax.vmap(lambda m, J, r, R, w, v: _body_model(ap.form, m, J, r, R, w, v))(
         ap.m, ap.J, ap.r_c_o, b.R, y.w, y.u)
-    V_dot = unstack(formation_acceleration(M_i, C_i, V_i, F_i))  # eq. 64
+    if ap.inertial:  # J_c^{-1} and r_{c/o} in the form's components
+        J_inv = jnp.einsum("nij,njk,nlk->nil", b.R, ap.J_inv, b.R)
+        r_c_o = jnp.einsum("nij,nj->ni", b.R, ap.r_c_o)
+    else:
+        J_inv, r_c_o = ap.J_inv, ap.r_c_o
+    V_dot = jax.vmap(spatial_solve)(J_inv, ap.m, r_c_o, F_i - jnp.einsum("nij,nj->ni", C_i, V_i))  # eq. 64
     if prm.attitude_mode == "lvlh":
         # The leader's rotation is prescribed: its block of eq. 64 then has a holding torque in F_1, and only
         # the linear rows, M_21 w_dot + M_22 a = f - (C V)_2 with M_22 = m 1, determine a.

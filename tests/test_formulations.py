@@ -199,6 +199,28 @@ def test_constrained_solve_is_the_dense_solve():
                                    np.asarray(jnp.linalg.solve(Mg + jnp.outer(q_t, q_t), x)), rtol=1e-10)
 
 
+@pytest.mark.parametrize("form", [1, 2, 3, 4])
+def test_structured_solve_is_eq_64(form):
+    """The engine solves eq. 64 through M_o = T^T M_c T (no LU); it equals formation_acceleration's solve."""
+    rng = np.random.default_rng(form)
+    n = 3
+    A = rng.normal(size=(n, 3, 3))
+    J = jnp.asarray(A @ np.swapaxes(A, -1, -2) + 0.05 * np.eye(3))
+    m = jnp.asarray(rng.uniform(10.0, 200.0, size=n))
+    r = jnp.asarray(rng.normal(size=(n, 3)) * (form > 2))
+    q = rng.normal(size=(n, 4))
+    R = fj.quaternion.quat_to_matrix(jnp.asarray(q / np.linalg.norm(q, axis=-1, keepdims=True)))
+    w, v, F = (jnp.asarray(rng.normal(size=(n, k))) for k in (3, 3, 6))
+    M, C, V = jax.vmap(lambda *a: _absolute._body_model(form, *a))(m, J, r, R, w, v)
+    ref = fj.rigid_body.unstack(fj.rigid_body.formation_acceleration(M, C, V, F))
+    inertial = form in (1, 3)
+    J_inv = jnp.linalg.inv(J)
+    J_inv_f = jnp.einsum("nij,njk,nlk->nil", R, J_inv, R) if inertial else J_inv
+    r_f = jnp.einsum("nij,nj->ni", R, r) if inertial else r
+    out = jax.vmap(_absolute.spatial_solve)(J_inv_f, m, r_f, F - jnp.einsum("nij,nj->ni", C, V))
+    np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-11, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
+
+
 # ---- the vector fields agree with the relative model's at the same physical state
 
 
