@@ -140,7 +140,34 @@ def test_command_simulate_with_absolute_form_4(tmp_path, runs):
                              "command vs relative")
 
 
-# ---- gradients of the new vector fields (jax.test_util.check_grads, forward and reverse mode)
+# ---- gradients: through a whole absolute-model trajectory, and of each new vector field
+
+
+def test_trajectory_gradient_through_absolute_form_4():
+    """jax.grad (reverse mode) of a trajectory functional through model = "absolute", form 4 with offset points
+    (J2, drag, inputs, rtol = atol = 1e-12), against central differences, as tests/test_gradients.py does for the
+    relative model; and the functional does not depend on the reference points (they change the arithmetic only)."""
+    import equinox as eqx
+    from test_gradients import DATA, axpy, direction, dot, loss_of
+
+    d = copy.deepcopy(DATA)
+    d["simulation"].update(model="absolute", form=4)
+    d["leader"]["reference_point_body_m"] = OFFSET_LEADER
+    d["followers"][0]["reference_point_body_m"] = OFFSET_FOLLOWERS[0]
+    sc = fj.scenario_from_dict(d, "gradient-absolute-4")
+    primal = eqx.filter_jit(lambda s: loss_of(fj.simulate(s)))
+    grad = eqx.filter_jit(jax.grad(lambda s: loss_of(fj.simulate(s))))(sc)
+    for select, h in ((lambda p: True, 1e-6), (lambda p: "position_m" in p or "velocity_m_s" in p, 1e-4)):
+        dd = direction(sc, select, seed=3)
+        fd = (primal(axpy(h, dd, sc)) - primal(axpy(-h, dd, sc))) / (2 * h)
+        assert abs(float(fd)) > 1e-3
+        np.testing.assert_allclose(float(dot(grad, dd)), float(fd), rtol=1e-4)
+    g_points = np.concatenate([np.ravel(grad.leader.reference_point_body_m),
+                               np.ravel(grad.followers.reference_point_body_m)])
+    g_all = np.concatenate([np.ravel(x) for x in jax.tree.leaves(grad)])
+    assert np.max(np.abs(g_points)) < 1e-9 * np.max(np.abs(g_all))
+
+
 
 
 def _scaled(fn, x0):
