@@ -13,14 +13,19 @@ Two ways for the batch to meet the solver (``stepping``):
 - ``"independent"`` (default): ``jax.vmap`` of ``simulate(..., throw=False)``; every sample keeps its own
   adaptive step sequence, exactly the steps it takes alone. A failing sample does not change the others at all,
   but it keeps the chunk's loop running until it stops (at the latest after ``max_steps`` steps).
-- ``"shared"``: the chunk is one formation whose followers are all the chunk's followers (one leader, which is
-  not dispersed), integrated by a single ``diffeqsolve`` with one step size for the chunk. The step controller's
-  error norm is the **maximum over samples** of each sample's RMS error norm (the norm ``simulate`` uses for one
-  formation), so every sample meets the tolerances; samples only take more (smaller) steps than they would alone.
-  Results agree with ``"independent"`` to the integration tolerance, not bit for bit, and depend (at that level)
-  on which samples share a chunk and on the device count. A sample whose follower goes below the Earth's surface
-  is frozen there (its derivatives set to zero), and non-finite samples are left out of the error norm, so one bad
-  sample cannot stall the chunk; it is reported in ``status``.
+- ``"shared"``: samples are taken in fixed **groups** of ``group`` consecutive indices (samples
+  ``[g * group, (g + 1) * group)``, default :data:`DEFAULT_GROUP`); a group is one formation whose followers are all
+  the group's followers (one leader, which is not dispersed), integrated by a single ``diffeqsolve`` with one step
+  size for the group. The step controller's error norm is the **maximum over the group's samples** of each
+  sample's RMS error norm (the norm ``simulate`` uses for one formation), so every sample meets the tolerances;
+  samples only take more (smaller) steps than they would alone. Results agree with ``"independent"`` to the
+  integration tolerance, not bit for bit; because the groups are fixed by the sample index, sample k is
+  nevertheless the same, bit for bit, whatever ``samples``, ``chunk`` and the device count (the chunk is rounded
+  up to whole groups per device, and the extra samples of a last, partial group are solved and dropped). A sample
+  whose follower goes below the Earth's surface is frozen there (its derivatives set to zero), and non-finite
+  samples are left out of the error norm, so one bad sample cannot stall its group; it is reported in ``status``,
+  and only its group-mates' step sequence (not their accuracy) depends on it. Measured on 2 CPU cores, this is 3 to
+  4 times faster than ``"independent"`` (``benchmarks/montecarlo.py``).
 
 Status codes (``MonteCarloResult.status``, one per sample): 0 = solved; 1 to 13 = diffrax's result code of a solve
 that did not reach the end (``diffrax.RESULTS``: 1 = maximum steps reached, 10 = minimum step size reached, ...);
@@ -62,6 +67,8 @@ STATUS_BELOW_SURFACE = 101
 """Status of a sample with a follower below the Earth's surface at an output time."""
 STEPPING = ("independent", "shared")
 DEFAULT_CHUNK = 1024
+DEFAULT_GROUP = 512
+"""Samples per shared step sequence with ``stepping="shared"``."""
 AXIS = "samples"
 """Name of the mesh axis the samples are sharded over."""
 
@@ -105,7 +112,7 @@ class MonteCarloResult(eqx.Module):
     Over time: ``t`` (T,), ``nominal_position_m`` (T, n, 3) (the undispersed scenario), and the mean, standard
     deviation and 5/50/95 percentiles over the solved samples of the position error $|p - p_{nominal}|$ [m]:
     ``position_error_mean_m`` ... ``position_error_p95_m`` (T, n). ``seed``; ``keep_out_radius_m`` (NaN: none);
-    ``stepping``.
+    ``stepping``; ``group`` (samples per shared step sequence; 0 for independent stepping).
     """
 
     t: np.ndarray
@@ -132,6 +139,7 @@ class MonteCarloResult(eqx.Module):
     seed: int = eqx.field(static=True)
     keep_out_radius_m: float = eqx.field(static=True, default=math.nan)
     stepping: str = eqx.field(static=True, default="independent")
+    group: int = eqx.field(static=True, default=0)
 
     @property
     def samples(self) -> int:
@@ -186,13 +194,15 @@ class MonteCarloResult(eqx.Module):
         kw["seed"] = int(kw["seed"])
         kw["keep_out_radius_m"] = float(kw["keep_out_radius_m"])
         kw["stepping"] = str(kw["stepping"])
+        kw["group"] = int(kw["group"]) if "group" in kw else 0
         return cls(**kw)
 
     def summary(self) -> str:
         """A plain-text table: samples, failures, keep-out violations, final position error and separation."""
         S, n = self.samples, self.num_followers
         ok = self.status == 0
-        lines = [f"Monte Carlo: {S} samples (seed {self.seed}, stepping {self.stepping}), {n} follower(s), "
+        how = self.stepping + (f" in groups of {self.group}" if self.stepping == "shared" else "")
+        lines = [f"Monte Carlo: {S} samples (seed {self.seed}, stepping {how}), {n} follower(s), "
                  f"{float(self.t[-1]):g} s"]
         lines.append(f"failures (status != 0): {self.failures}")
         for code in np.unique(self.status[~ok]):
@@ -368,9 +378,9 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
 
 @eqx.filter_jit
 def _run_chunk(scenario: Scenario, dispersion, seed, nominal_p, start, mesh: Mesh, per_device: int, stepping: str,
-               solver, max_steps):
+               group: int, solver, max_steps):
     """Samples ``start + i`` for ``i < per_device * devices``, sharded over ``mesh``: each device draws and solves
-    its own ``per_device`` consecutive indices."""
+    its own ``per_device`` consecutive indices (whole groups of ``group`` with shared stepping)."""
 
     def local(scenario, dispersion, seed, nominal_p, start):
         dev = jax.lax.axis_index(AXIS).astype(start.dtype)
@@ -378,8 +388,10 @@ def _run_chunk(scenario: Scenario, dispersion, seed, nominal_p, start, mesh: Mes
         inputs = jax.vmap(lambda k: draw_inputs(scenario, dispersion, sample_key(seed, k)))(ks)
         if stepping == "independent":
             solved = _solve_independent(scenario, inputs, solver, max_steps)
-        else:
-            solved = _solve_shared(scenario, inputs, solver, max_steps)
+        else:  # whole groups, one after the other, each its own step sequence
+            grouped = jax.tree.map(lambda x: x.reshape((per_device // group, group) + x.shape[1:]), inputs)
+            solved = jax.lax.map(lambda i: _solve_shared(scenario, i, solver, max_steps), grouped)
+            solved = jax.tree.map(lambda x: x.reshape((per_device,) + x.shape[2:]), solved)
         return _chunk_outputs(scenario, inputs, solved, nominal_p)
 
     return jax.shard_map(local, mesh=mesh, in_specs=P(), out_specs=P(AXIS), check_vma=False)(
@@ -405,6 +417,7 @@ def _statistics(err: np.ndarray, ok: np.ndarray) -> dict[str, np.ndarray]:
 
 def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | None = None,
                 chunk: int | None = None, progress: bool = True, stepping: str = "independent",
+                group: int | None = None,
                 solver: diffrax.AbstractSolver | None = None, max_steps: int | None = None,
                 montecarlo: MonteCarlo | None = None, devices: Any = None) -> MonteCarloResult:
     """Run a batch Monte Carlo of ``scenario``'s dispersions (its ``[montecarlo]`` section).
@@ -421,6 +434,9 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
             count; memory grows with it, compile time is paid once per chunk size.
         progress: show a progress bar over the chunks (tqdm).
         stepping: ``"independent"`` (default) or ``"shared"`` (module docstring).
+        group: with ``stepping="shared"``, samples per shared step sequence (default :data:`DEFAULT_GROUP`, 512);
+            the chunk is rounded up to whole groups per device. Sample k's result depends on ``group`` (at the
+            tolerance level), not on ``samples``, ``chunk`` or the device count.
         solver: a diffrax solver; default ``diffrax.Tsit5()``.
         max_steps: solver step limit per sample; default ``simulation.max_steps``.
         montecarlo: a :class:`formation_jax.MonteCarlo` overriding ``scenario.montecarlo``.
@@ -430,7 +446,8 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         :class:`MonteCarloResult`.
 
     Raises:
-        ValueError: no ``[montecarlo]`` section, ``samples < 1``, ``chunk < 1``, a bad seed or ``stepping``.
+        ValueError: no ``[montecarlo]`` section, ``samples < 1``, ``chunk < 1``, a bad seed, ``stepping`` or
+            ``group``.
         equinox.EquinoxRuntimeError: the nominal scenario itself cannot be integrated.
 
     Example:
@@ -460,6 +477,15 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     devices = jax.devices() if devices is None else list(devices)
     mesh = Mesh(np.asarray(devices), (AXIS,))
     per_device = -(-chunk // len(devices))
+    if stepping == "shared":
+        group = DEFAULT_GROUP if group is None else int(group)
+        if group < 1:
+            raise ValueError(f"group must be >= 1, got {group}")
+        per_device = -(-per_device // group) * group
+    elif group is not None:
+        raise ValueError('group is for stepping="shared" only')
+    else:
+        group = 0
     chunk = per_device * len(devices)
     n_chunks = -(-samples // chunk)
 
@@ -474,7 +500,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
 
     def dispatch(c):
         return _run_chunk(scenario, dispersion, seed_arr, nominal_p, np.int64(c * chunk), mesh, per_device, stepping,
-                          solver, max_steps)
+                          group, solver, max_steps)
 
     bar = None
     if progress:
@@ -501,5 +527,5 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     return MonteCarloResult(
         t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p), **out,
         **{f"position_error_{s}_m": stats[s] for s in _STATS},
-        seed=seed, keep_out_radius_m=keep_out, stepping=stepping,
+        seed=seed, keep_out_radius_m=keep_out, stepping=stepping, group=group,
     )

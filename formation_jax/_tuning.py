@@ -1,8 +1,10 @@
 r"""Gradient-based gain tuning through whole trajectories: :func:`tune`.
 
 Minimises the tracking cost J (:func:`formation_jax.tracking_cost`) over the controller gains with optax
-(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. With ``samples > 1`` and a
-source of dispersed scenarios the cost is averaged over a vmapped batch of them at every step.
+(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. Each gradient comes from one solve
+of the state with its forward sensitivities to the 12 gains (:func:`formation_jax.cost_and_gain_gradient`). With
+``samples > 1`` and a source of dispersed scenarios the cost is averaged over a vmapped batch of them at every
+step.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ._cost import tracking_cost
+from ._cost import cost_and_gain_gradient, tracking_cost
 from ._scenario import Scenario, Tuning, _require_x64
 
 
@@ -69,16 +71,19 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
         dispersed = dispersed_scenarios
     batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
 
-    def loss(theta):
+    def value_and_grad(theta):
+        # J and dJ/dtheta = k dJ/dk from one forward-sensitivity solve per scenario (cost_and_gain_gradient)
         kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
         if batch is None:
-            return tracking_cost(with_gains(scenario, kp, kd))
-        costs = jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd)))(batch)
-        return jnp.mean(costs)
+            J, (g_kp, g_kd) = cost_and_gain_gradient(with_gains(scenario, kp, kd))
+        else:
+            J, (g_kp, g_kd) = jax.vmap(lambda s: cost_and_gain_gradient(with_gains(s, kp, kd)))(batch)
+            J, g_kp, g_kd = jnp.mean(J), jnp.mean(g_kp, axis=0), jnp.mean(g_kd, axis=0)
+        return J, jnp.stack([g_kp * kp, g_kd * kd])
 
     @eqx.filter_jit
     def step(theta, opt_state):
-        J, g = jax.value_and_grad(loss)(theta)
+        J, g = value_and_grad(theta)
         # optax mixes its int32 step count with floats; allow that under a strict-promotion config
         with jax.numpy_dtype_promotion("standard"):
             updates, opt_state = optimizer.update(g, opt_state, theta)

@@ -224,17 +224,25 @@ def test_a_bad_sample_is_reported_and_the_others_are_unchanged(sc, bad):
 
 
 def test_shared_stepping_agrees_to_tolerance(sc, mc10, bad):
-    sh = fj.monte_carlo(sc, chunk=CHUNK, progress=False, stepping="shared")
+    sh = fj.monte_carlo(sc, chunk=CHUNK, progress=False, stepping="shared", group=CHUNK)
+    assert sh.group == CHUNK and "groups of 8" in sh.summary()
     for name in PER_SAMPLE[:7]:
         np.testing.assert_array_equal(getattr(sh, name), getattr(mc10, name))
     assert sh.failures == 0
-    assert np.all(sh.num_steps == sh.num_steps[0]) and sh.num_steps[0] >= np.median(mc10.num_steps)  # one sequence
+    assert np.all(sh.num_steps[:CHUNK] == sh.num_steps[0]) and sh.num_steps[0] >= np.median(mc10.num_steps)  # group
+    assert np.all(sh.num_steps[CHUNK:] == sh.num_steps[CHUNK])  # the second group (samples 8, 9 of 16) its own
+    # sample k does not depend on the sample count, the chunk or how many groups a chunk holds (bit for bit)
+    sh4 = fj.monte_carlo(sc, samples=3, chunk=CHUNK, progress=False, stepping="shared", group=CHUNK // 2)
+    sh4b = fj.monte_carlo(sc, samples=6, chunk=CHUNK // 2, progress=False, stepping="shared", group=CHUNK // 2)
+    for name in PER_SAMPLE:
+        np.testing.assert_array_equal(getattr(sh4, name), getattr(sh4b, name)[:3])
+    assert not np.array_equal(sh4.final_position_m, sh.final_position_m[:3])  # the group does matter (at 1e-8)
     # rtol = 1e-8 on a state of ~1e3 m: agreement to a few 1e-5 m
     np.testing.assert_allclose(sh.final_position_m, mc10.final_position_m, rtol=0, atol=1e-4)
     np.testing.assert_allclose(sh.final_attitude, mc10.final_attitude, rtol=0, atol=1e-8)
     # a bad sample is frozen at the surface and reported; it does not stop the chunk
     s, ind = bad
-    shb = fj.monte_carlo(s, samples=CHUNK, chunk=CHUNK, progress=False, stepping="shared")
+    shb = fj.monte_carlo(s, samples=CHUNK, chunk=CHUNK, progress=False, stepping="shared", group=CHUNK)
     np.testing.assert_array_equal(shb.status != 0, ind.status != 0)
     assert np.all(shb.status[shb.status != 0] == STATUS_BELOW_SURFACE)
     assert_marked(shb)
@@ -315,6 +323,10 @@ def test_monte_carlo_argument_errors(sc):
         fj.monte_carlo(sc, stepping="lockstep")
     with pytest.raises(ValueError, match="chunk"):
         fj.monte_carlo(sc, chunk=0)
+    with pytest.raises(ValueError, match="group"):
+        fj.monte_carlo(sc, stepping="shared", group=0)
+    with pytest.raises(ValueError, match="group"):
+        fj.monte_carlo(sc, group=4)
     with pytest.raises(ValueError, match="samples"):
         fj.monte_carlo(sc, samples=0)
 
