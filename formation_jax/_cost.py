@@ -108,7 +108,7 @@ def cost_and_gain_gradient(scenario: Scenario, *, solver=None, max_steps=None, t
     m = sum(sizes)
     eye = jnp.eye(m, dtype=gains[0].dtype)
     dgains = tuple(eye[:, a:a + s].reshape((m,) + g.shape)
-                   for a, s, g in zip((0, sizes[0]), sizes, gains))  # the m unit directions, per gain array
+                   for a, s, g in zip((0, sizes[0]), sizes, gains, strict=True))  # the m unit directions, per gain array
     x0 = (initial_state(scenario), jnp.zeros_like(w.horizon_s))
     S0 = jax.tree.map(lambda x: jnp.zeros((m,) + jnp.shape(x), x.dtype), x0)
 
