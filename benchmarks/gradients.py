@@ -7,8 +7,7 @@ on, rtol = atol = 1e-8, Tsit5). For each adjoint it measures, on one jit-compile
 - *gradient*: ``jax.jit(jax.grad(J))`` with respect to the whole scenario (every floating-point leaf) for the
   reverse-mode adjoints, ``diffrax.RecursiveCheckpointAdjoint()`` (the default), the same with
   ``checkpoints=k``, and ``diffrax.BacksolveAdjoint()``; for forward mode, ``jax.jit(jax.jacfwd(J))`` over the
-  12 gains only, with ``diffrax.ForwardMode()``; and ``formation_jax.cost_and_gain_gradient``, one solve of the
-  state augmented with its forward sensitivities to the 12 gains (what ``tune`` uses);
+  12 gains only, with ``diffrax.ForwardMode()``;
   ``BacksolveAdjoint`` cannot differentiate with respect to the horizon (it is diffeqsolve's ``t1``), so
   there the horizon is held fixed (``lax.stop_gradient``); its backward solve reconstructs the state by
   integrating the closed loop backwards in time, where the damping of the attitude loop becomes growth,
@@ -65,7 +64,7 @@ from formation_jax._tuning import with_gains  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "examples" / "seed_tuning.toml"
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "gradients.json"
-ADJOINT_KINDS = ("default", "checkpoints", "backsolve", "forward", "sensitivity")
+ADJOINT_KINDS = ("default", "checkpoints", "backsolve", "forward")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -137,9 +136,6 @@ def adjoint_configs(args) -> list[dict]:
     if "forward" in args.adjoint_kinds:
         out.append({"name": "ForwardMode() + jacfwd (12 gains)", "mode": "forward",
                     "adjoint": diffrax.ForwardMode(), "horizons": args.horizon_list})
-    if "sensitivity" in args.adjoint_kinds:
-        out.append({"name": "cost_and_gain_gradient (sensitivities, 12 gains; tune)", "mode": "sensitivity",
-                    "adjoint": None, "horizons": args.horizon_list})
     return out
 
 
@@ -159,11 +155,6 @@ def gradient_function(cfg: dict):
         def grad(sc):
             g = jax.grad(J)(sc)
             return g, jnp.concatenate([g.control.kp, g.control.kd])
-    elif cfg["mode"] == "sensitivity":  # one solve of the state and its 12 sensitivities (what tune uses)
-        def grad(sc):
-            _, (g_kp, g_kd) = fj.cost_and_gain_gradient(sc)
-            g = jnp.concatenate([g_kp, g_kd])
-            return g, g
     else:
         def grad(sc):
             def J(gains):

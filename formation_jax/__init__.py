@@ -16,7 +16,6 @@ from . import plots as plots
 from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController
-from ._cost import cost_and_gain_gradient as cost_and_gain_gradient
 from ._cost import tracking_cost as tracking_cost
 from ._dispersion import Dispersion as Dispersion
 from ._dispersion import MonteCarlo as MonteCarlo

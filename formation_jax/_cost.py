@@ -8,11 +8,8 @@ with the state makes J exact to the solver tolerance and differentiable by the s
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from ._control.base import attitude_error
 from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state, leader_kinematics
@@ -69,62 +66,3 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     sol = integrate(scenario, cost_vector_field, y0, (prm, scenario.control, w), t1=w.horizon_s, ts=None,
                     solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw)
     return sol.ys[1][-1]
-
-
-def _gains(controller):
-    return controller.kp, controller.kd
-
-
-def _with_gains(controller, gains):
-    return eqx.tree_at(_gains, controller, gains)
-
-
-def cost_and_gain_gradient(scenario: Scenario, *, solver=None, max_steps=None, throw=True):
-    r"""J and its gradient with respect to the controller gains, $(\partial J/\partial k_p, \partial J/\partial k_d)$,
-    from **one** solve of the state augmented with its forward sensitivities.
-
-    With $x = (y, J)$ and the gains $k$ (12 numbers), the sensitivity $S = \partial x/\partial k$ obeys the
-    variational equation $\dot S = f_x S + f_k$, $S(0) = 0$; it is integrated with the state by the same solver
-    on the same steps: the step controller's error norm is that of $x$ alone (the one
-    :func:`tracking_cost` uses), so the steps are those of the forward simulation and $S(T)$ is the exact
-    derivative of the discrete solution (as ``diffrax.ForwardMode`` gives; an explicit Runge-Kutta step
-    commutes with linearisation). Each evaluation is one ``jax.linearize`` of the vector field (primal once)
-    and its 12 tangents batched, so the gradient costs about 2 forward simulations instead of the ~25 of
-    reverse mode through the solver (``benchmarks/gradients.py``).
-
-    Returns:
-        ``(J, (dJ_dkp, dJ_dkd))``, JAX arrays of the gains' shapes.
-    """
-    from ._simulate import integrate
-
-    _require_x64()
-    if scenario.control is None:
-        raise ValueError("cost_and_gain_gradient needs a controller: the scenario has no [control] section")
-    w = cost_weights(scenario)
-    prm = ModelParams.from_scenario(scenario)
-    controller = scenario.control
-    gains = _gains(controller)
-    sizes = [g.size for g in gains]
-    m = sum(sizes)
-    eye = jnp.eye(m, dtype=gains[0].dtype)
-    dgains = tuple(eye[:, a:a + s].reshape((m,) + g.shape)
-                   for a, s, g in zip((0, sizes[0]), sizes, gains, strict=True))  # the m unit directions, per gain array
-    x0 = (initial_state(scenario), jnp.zeros_like(w.horizon_s))
-    S0 = jax.tree.map(lambda x: jnp.zeros((m,) + jnp.shape(x), x.dtype), x0)
-
-    def field(t, xs, args):
-        prm, controller, w, dgains = args
-        x, S = xs
-
-        def f(x, gains):
-            return cost_vector_field(t, x, (prm, _with_gains(controller, gains), w))
-
-        dx, f_lin = jax.linearize(f, x, _gains(controller))
-        return dx, jax.vmap(f_lin)(S, dgains)
-
-    sol = integrate(scenario, field, (x0, S0), (prm, controller, w, dgains), t1=w.horizon_s, ts=None,
-                    solver=solver, adjoint=diffrax.ForwardMode(), max_steps=max_steps, throw=throw,
-                    norm=lambda err: optx.rms_norm(err[0]))
-    (_, J), (_, S_J) = sol.ys
-    g = S_J[-1]
-    return J[-1], (g[: sizes[0]].reshape(gains[0].shape), g[sizes[0]:].reshape(gains[1].shape))

@@ -26,10 +26,9 @@ def output_times(sc: Scenario):
 
 
 def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
-              max_steps=None, throw=True, dt0=None, norm=None) -> diffrax.Solution:
+              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
     """The one diffrax call of the package: ``vector_field`` from 0 to ``t1`` at the scenario's tolerances,
-    saving at ``ts`` (or only at ``t1`` when ``ts`` is None). Defaults as in :func:`simulate`; ``norm`` is the
-    step controller's error norm (default ``optimistix.rms_norm`` over the whole state, diffrax's)."""
+    saving at ``ts`` (or only at ``t1`` when ``ts`` is None). Defaults as in :func:`simulate`."""
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         DEFAULT_SOLVER() if solver is None else solver,
@@ -39,8 +38,7 @@ def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjo
         y0=y0,
         args=args,
         saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol,
-                                                  **({} if norm is None else {"norm": norm})),
+        stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol),
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
         progress_meter=diffrax.NoProgressMeter() if progress_meter is None else progress_meter,

@@ -1,22 +1,24 @@
 r"""Gradient-based gain tuning through whole trajectories: :func:`tune`.
 
 Minimises the tracking cost J (:func:`formation_jax.tracking_cost`) over the controller gains with optax
-(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. Each gradient comes from one solve
-of the state with its forward sensitivities to the 12 gains (:func:`formation_jax.cost_and_gain_gradient`). With
+(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. The gradient is taken in forward
+mode (``diffrax.ForwardMode``, the 12 log-gain directions batched), which costs less than reverse mode here. With
 ``samples > 1`` and a source of dispersed scenarios the cost is averaged over a vmapped batch of them at every
 step.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optax
 
-from ._cost import cost_and_gain_gradient, tracking_cost
+from ._cost import tracking_cost
 from ._scenario import Scenario, Tuning, _require_x64
 
 
@@ -71,15 +73,19 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
         dispersed = dispersed_scenarios
     batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
 
-    def value_and_grad(theta):
-        # J and dJ/dtheta = k dJ/dk from one forward-sensitivity solve per scenario (cost_and_gain_gradient)
+    def loss(theta):
         kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
+        J = functools.partial(tracking_cost, adjoint=diffrax.ForwardMode())
         if batch is None:
-            J, (g_kp, g_kd) = cost_and_gain_gradient(with_gains(scenario, kp, kd))
-        else:
-            J, (g_kp, g_kd) = jax.vmap(lambda s: cost_and_gain_gradient(with_gains(s, kp, kd)))(batch)
-            J, g_kp, g_kd = jnp.mean(J), jnp.mean(g_kp, axis=0), jnp.mean(g_kd, axis=0)
-        return J, jnp.stack([g_kp * kp, g_kd * kd])
+            return J(with_gains(scenario, kp, kd))
+        return jnp.mean(jax.vmap(lambda s: J(with_gains(s, kp, kd)))(batch))
+
+    def value_and_grad(theta):
+        # forward mode over the 12 log-gains: measured 1.6 to 1.8 times cheaper than reverse mode through the
+        # solver here (benchmarks/gradients.py); the primal J comes with the tangents
+        J, lin = jax.linearize(loss, theta)
+        basis = jnp.eye(theta.size, dtype=theta.dtype).reshape((theta.size,) + theta.shape)
+        return J, jax.vmap(lin)(basis).reshape(theta.shape)
 
     @eqx.filter_jit
     def step(theta, opt_state):

@@ -142,12 +142,6 @@ def test_cost_gradient_matches_finite_differences_and_forward_mode(kind):
                                               (s,), (d,))[1])(sc, d)
     rev = float(jnp.vdot(grad.control.kp, d.control.kp) + jnp.vdot(grad.control.kd, d.control.kd))
     np.testing.assert_allclose(float(fwd), rev, rtol=1e-8)
-    # the forward-sensitivity gradient (one augmented solve, what tune uses) against reverse mode, every gain
-    J_s, (s_kp, s_kd) = eqx.filter_jit(fj.cost_and_gain_gradient)(sc)
-    np.testing.assert_allclose(float(J_s), float(J(sc)), rtol=1e-13)
-    scale = max(np.max(np.abs(g_kp)), np.max(np.abs(g_kd)))
-    np.testing.assert_allclose(np.asarray(s_kp), g_kp, rtol=1e-8, atol=1e-10 * scale)
-    np.testing.assert_allclose(np.asarray(s_kd), g_kd, rtol=1e-8, atol=1e-10 * scale)
 
 
 BAD_CONTROL = [
