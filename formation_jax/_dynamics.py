@@ -22,7 +22,7 @@ from ._perturbations.drag import drag_acceleration
 from ._perturbations.gravity_gradient import gravity_gradient_torque
 from ._perturbations.j2 import j2_acceleration
 from ._quaternion import quat_derivative, quat_rotate_inverse
-from ._rotation import relative_angular_acceleration
+from ._rotation import leader_angular_acceleration_free, relative_angular_acceleration
 from ._scenario import Scenario
 from ._translation import relative_acceleration
 
@@ -116,7 +116,7 @@ def leader_kinematics(y: FormationState, prm: ModelParams) -> LeaderKinematics:
     w_il_lb_unit = quat_rotate_inverse(y.q_l, e_h)
     if prm.attitude_mode == "free":
         w_l = y.w_l
-        w_l_dot = -prm.J_l_inv @ jnp.cross(w_l, prm.J_l @ w_l)  # seed 002 eq. (20), torque-free
+        w_l_dot = leader_angular_acceleration_free(w_l, prm.J_l, prm.J_l_inv)  # seed 002 eq. (20), torque-free
         q_l_dot = quat_derivative(y.q_l, w_l - nu_dot * w_il_lb_unit, QUATERNION_STABILIZATION)
         w_state_dot = w_l_dot
     else:  # "lvlh": body fixed in LVLH

@@ -19,6 +19,15 @@ def skew(a: Vec3) -> Mat3:
     )
 
 
+def matvec(A: Mat3, x: Vec3) -> Vec3:
+    r"""$A x$ for 3 x 3 matrices, written as elementwise multiply-adds (batched over leading axes).
+
+    The same number as ``A @ x`` up to rounding; XLA fuses it with its neighbours instead of emitting a dot
+    kernel per product, which matters for the many tiny products of the vector fields (and more so for their
+    tangents in forward mode)."""
+    return A[..., :, 0] * x[..., None, 0] + A[..., :, 1] * x[..., None, 1] + A[..., :, 2] * x[..., None, 2]
+
+
 def safe_norm(x, axis=-1, keepdims=False) -> Scalar:
     """Euclidean norm with a defined (zero) gradient at the origin."""
     sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)

@@ -19,7 +19,7 @@ $\omega_{l,lb}$); here it appears as the $J_f S(\cdot)$ term of $C_r$.
 import jax.numpy as jnp
 
 from ._custom_types import Mat3, Quat, Vec3
-from ._linalg import skew
+from ._linalg import matvec, skew
 from ._quaternion import quat_rotate_inverse
 
 
@@ -31,7 +31,14 @@ def C_r(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, J_f: Mat3) -> Mat3:
 
 def n_r(w_i_lb_fb: Vec3, wdot_i_lb_fb: Vec3, J_f: Mat3) -> Vec3:
     r"""$n_r = S(\omega_l)J_f\omega_l + J_f\dot\omega_l$ with $\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$ (eq. 29)."""
-    return jnp.cross(w_i_lb_fb, J_f @ w_i_lb_fb) + J_f @ wdot_i_lb_fb
+    return jnp.cross(w_i_lb_fb, matvec(J_f, w_i_lb_fb)) + matvec(J_f, wdot_i_lb_fb)
+
+
+def C_r_times(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, J_f: Mat3, x: Vec3) -> Vec3:
+    r"""$C_r x$ without building $C_r$ (eq. 28): $J_f(\omega_l\times x) + \omega_l\times J_f x
+    - (J_f(\omega + \omega_l))\times x$, $\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$."""
+    return (matvec(J_f, jnp.cross(w_i_lb_fb, x)) + jnp.cross(w_i_lb_fb, matvec(J_f, x))
+            - jnp.cross(matvec(J_f, w_lb_fb_fb + w_i_lb_fb), x))
 
 
 def n_r_free_leader(q_lb_fb: Quat, w_i_lb_lb: Vec3, J_f: Mat3, J_l: Mat3) -> Vec3:
@@ -44,7 +51,7 @@ def n_r_free_leader(q_lb_fb: Quat, w_i_lb_lb: Vec3, J_f: Mat3, J_l: Mat3) -> Vec
 
 def leader_angular_acceleration_free(w_i_lb_lb: Vec3, J_l: Mat3, J_l_inv: Mat3) -> Vec3:
     r"""Torque-free Euler equation, $\dot\omega = -J_l^{-1}(\omega\times J_l\omega)$ (seed 002 eq. 20)."""
-    return -J_l_inv @ jnp.cross(w_i_lb_lb, J_l @ w_i_lb_lb)
+    return -matvec(J_l_inv, jnp.cross(w_i_lb_lb, matvec(J_l, w_i_lb_lb)))
 
 
 def relative_angular_acceleration(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, wdot_i_lb_fb: Vec3,
@@ -58,5 +65,5 @@ def relative_angular_acceleration(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, wdot_i_lb_f
     $\tau^{fb}$; the leader contributes through $\dot\omega_l$.
     """
     w_f = w_lb_fb_fb + w_i_lb_fb
-    return (J_f_inv @ (torque_fb - jnp.cross(w_f, J_f @ w_f))
+    return (matvec(J_f_inv, torque_fb - jnp.cross(w_f, matvec(J_f, w_f)))
             + jnp.cross(w_lb_fb_fb, w_i_lb_fb) - wdot_i_lb_fb)

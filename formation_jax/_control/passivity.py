@@ -12,8 +12,8 @@ $\dot\epsilon_e = \tfrac12(\eta_e I + S(\epsilon_e))\omega$ (the desired frame i
 
 import jax.numpy as jnp
 
-from .._linalg import skew
-from .._rotation import C_r, n_r
+from .._linalg import matvec
+from .._rotation import C_r_times, n_r
 from .._translation import relative_acceleration
 from .base import AbstractController, attitude_error
 
@@ -34,8 +34,9 @@ class PassivityController(AbstractController):
         q_e = attitude_error(q, self.attitude)
         eta_e, eps_e = q_e[0], q_e[1:]
         w_r = -lam[3:] * eps_e
-        eps_dot = 0.5 * (eta_e * w + skew(eps_e) @ w)
+        eps_dot = 0.5 * (eta_e * w + jnp.cross(eps_e, w))
         w_r_dot = -lam[3:] * eps_dot
         s_r = w - w_r
-        tau = J_f @ w_r_dot + C_r(w, wl_fb, J_f) @ w_r + n_r(wl_fb, wl_dot_fb, J_f) - self.kd[3:] * s_r
+        tau = (matvec(J_f, w_r_dot) + C_r_times(w, wl_fb, J_f, w_r) + n_r(wl_fb, wl_dot_fb, J_f)
+               - self.kd[3:] * s_r)
         return F, tau
