@@ -37,14 +37,12 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib.metadata
 import json
 import math
 import os
 import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -60,6 +58,9 @@ import numpy as np  # noqa: E402
 
 import formation_jax as fj  # noqa: E402
 from formation_jax._tuning import with_gains  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "examples" / "seed_tuning.toml"
@@ -282,32 +283,18 @@ def vector_field_costs(sc: fj.Scenario, n: int = 20000) -> dict:
 
 
 def machine_info() -> dict:
-    def version(pkg):
-        try:
-            return importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            return None
-
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT,
-                                check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
-    try:
-        usable_cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        usable_cpus = None
     return {
         "jax_backend": jax.default_backend(),
         "device_kind": jax.devices()[0].device_kind,
         "cpu_count": os.cpu_count(),
-        "usable_cpu_count": usable_cpus,
+        "usable_cpu_count": usable_cpu_count(),
         "processor": platform.processor() or platform.machine(),
         "platform": platform.platform(),
         "python": platform.python_version(),
-        "versions": {p: version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "numpy", "formation-jax")},
+        "versions": {p: package_version(p)
+                     for p in ("jax", "jaxlib", "diffrax", "equinox", "numpy", "formation-jax")},
         "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "git_commit": commit,
+        "git_commit": git_commit(),
     }
 
 

@@ -249,22 +249,13 @@ def verdicts(rows: list[dict], base: dict) -> list[str]:
 
 
 def machine_info() -> dict:
-    import importlib.metadata
     import platform
 
     import jax
+    from _common import git_commit
+    from _common import package_version as version
 
-    def version(p):
-        try:
-            return importlib.metadata.version(p)
-        except importlib.metadata.PackageNotFoundError:
-            return None
-
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=HERE,
-                                check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
+    commit = git_commit()
     return {"jax_backend": jax.default_backend(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "jax": version("jax"), "diffrax": version("diffrax"),
             "equinox": version("equinox"), "numpy": version("numpy"), "scipy": version("scipy"),

@@ -31,13 +31,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import importlib.metadata
 import json
 import math
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -54,6 +52,7 @@ import numpy as np  # noqa: E402
 import formation_jax as fj  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
 from _scipy_model import NumpyFormation  # noqa: E402
 
 SOLVERS = {"dopri8": diffrax.Dopri8, "tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5}
@@ -244,35 +243,20 @@ def time_scipy(model: NumpyFormation, p0s: np.ndarray, method: str, rtol: float,
 def machine_info() -> dict:
     dev = jax.devices()[0]
 
-    def version(pkg):
-        try:
-            return importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            return None
-
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).resolve().parent, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
-    try:
-        usable_cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        usable_cpus = None
     return {
         "jax_backend": jax.default_backend(),
         "device_kind": dev.device_kind,
         "device_count": jax.device_count(),
         "cpu_count": os.cpu_count(),
-        "usable_cpu_count": usable_cpus,
+        "usable_cpu_count": usable_cpu_count(),
         "processor": platform.processor() or platform.machine(),
         "platform": platform.platform(),
         "python": platform.python_version(),
-        "versions": {p: version(p) for p in
+        "versions": {p: package_version(p) for p in
                      ("jax", "jaxlib", "diffrax", "equinox", "numpy", "scipy", "formation-jax")},
         "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "jax_compilation_cache_dir": jax.config.jax_compilation_cache_dir,
-        "git_commit": commit,
+        "git_commit": git_commit(),
     }
 
 
