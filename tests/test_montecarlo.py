@@ -378,3 +378,7 @@ def test_command_errors_are_one_line(scenario_file, tmp_path, capsys):
     assert main(["montecarlo", str(scenario_file), "--out", str(tmp_path / "x.npz"), "--samples", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "formation-jax: error: --samples must be >= 1, got 0"
+    for extra, message in ((["--group", "4"], "--group needs --stepping shared"),
+                           (["--stepping", "shared", "--group", "0"], "--group must be >= 1, got 0")):
+        assert main(["montecarlo", str(scenario_file), "--out", str(tmp_path / "x.npz"), *extra]) == 2
+        assert capsys.readouterr().err.strip() == f"formation-jax: error: {message}"
