@@ -78,6 +78,7 @@ from ._rigid_body import (
     spatial_inertia_com,
     spatial_inertia_point,
 )
+from ._rotation import leader_angular_acceleration_free
 from ._scenario import Scenario
 from ._trajectory import Trajectory
 
@@ -190,8 +191,7 @@ def _leader(y: AbsoluteState, b: _Bodies, ap: AbsoluteParams) -> _Leader:
     e_t = jnp.cross(e_h, e_r)
     w = b.w_eci[0]
     if prm.attitude_mode == "free":
-        w_b = b.R[0].T @ w
-        w_dot = -b.R[0] @ (prm.J_l_inv @ jnp.cross(w_b, prm.J_l @ w_b))  # torque-free Euler, body -> ECI
+        w_dot = b.R[0] @ leader_angular_acceleration_free(b.R[0].T @ w, prm.J_l, prm.J_l_inv)  # body -> ECI
     else:  # held in LVLH: omega_{i,lb} = omega_{i,l} = h / r^2, whose rate is -2 (r . v) / r^2 omega_{i,l}
         w_dot = -2.0 * jnp.dot(r_c, v_c) / r2 * (h / r2)
     return _Leader(r_c=r_c, v_c=v_c, R_i_l=jnp.stack([e_r, e_t, e_h]), nu_dot=jnp.sqrt(jnp.sum(h * h)) / r2,

@@ -299,7 +299,7 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
     def vector_field(t, y: FormationState, args):
         dy = formation_vector_field(t, y, args)
         # freeze a sample whose follower is below the Earth's surface or not finite (r_f^2 > R_E^2 is False for NaN):
-        # its derivatives are zero, so its error estimate is zero and it cannot shrink the chunk's step
+        # its derivatives are zero, so its error estimate is zero and it cannot shrink its group's step
         r_l = orbit_radius(p_orbit, prm.e, y.nu)
         r_f2 = (r_l + y.p[:, 0]) ** 2 + y.p[:, 1] ** 2 + y.p[:, 2] ** 2
         alive = jnp.all((r_f2 > R_EARTH**2).reshape(S, n), axis=1)
