@@ -12,7 +12,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._control.base import attitude_error
-from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state, leader_kinematics
+from ._dynamics import FormationState, ModelParams, initial_state, leader_kinematics, state_derivative
 from ._scenario import Scenario, Tuning, _require_x64
 
 
@@ -32,6 +32,10 @@ def running_cost(t, y: FormationState, prm: ModelParams, controller, w: CostWeig
     """The integrand of J (already divided by the horizon)."""
     lk = leader_kinematics(y, prm)
     F, tau = controller(t, y, lk, prm)
+    return _integrand(y, controller, F, tau, w)
+
+
+def _integrand(y: FormationState, controller, F, tau, w: CostWeights):
     e_p = y.p - controller.position_m
     eps = attitude_error(y.q, controller.attitude)[..., 1:]
     per = (w.position * jnp.sum(e_p**2, axis=-1) + w.attitude * jnp.sum(eps**2, axis=-1)
@@ -40,10 +44,16 @@ def running_cost(t, y: FormationState, prm: ModelParams, controller, w: CostWeig
 
 
 def cost_vector_field(t, yc, args):
-    """$f$ of the state augmented with the running cost: ``yc = (FormationState, J)``."""
+    """$f$ of the state augmented with the running cost: ``yc = (FormationState, J)``.
+
+    The leader kinematics and the controller output are computed once and shared by the state derivative and
+    the integrand (what :func:`formation_vector_field` and :func:`running_cost` would each compute again):
+    reverse mode would otherwise differentiate both copies."""
     prm, controller, w = args
     y, _ = yc
-    return formation_vector_field(t, y, (prm, controller)), running_cost(t, y, prm, controller, w)
+    lk = leader_kinematics(y, prm)
+    F, tau = controller(t, y, lk, prm)
+    return state_derivative(y, prm, lk, F, tau), _integrand(y, controller, F, tau, w)
 
 
 def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=None, throw=True):

@@ -187,6 +187,13 @@ def formation_vector_field(t, y: FormationState, args) -> FormationState:
         et = jnp.zeros((n, 3), y.p.dtype)
     else:
         ef, et = inputs(t, y, lk, prm)
+    return state_derivative(y, prm, lk, ef, et)
+
+
+def state_derivative(y: FormationState, prm: ModelParams, lk: LeaderKinematics, ef, et) -> FormationState:
+    """$\\dot y$ given the leader kinematics ``lk`` of ``y`` and the follower inputs ``ef`` (force, LVLH) and
+    ``et`` (torque, body), each (n, 3): the body of :func:`formation_vector_field`, for callers that already
+    hold ``lk`` and the inputs (the tracking cost's vector field)."""
     rhs = jax.vmap(_follower_rhs, in_axes=(0,) * 10 + (None, None, None, 0, 0))
     p_dot, v_dot, q_dot, w_dot = rhs(
         y.p, y.v, y.q, y.w, prm.m_f, prm.J_f, prm.J_f_inv, prm.force_lvlh, prm.torque_fb,

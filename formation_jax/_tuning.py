@@ -1,18 +1,17 @@
 r"""Gradient-based gain tuning through whole trajectories: :func:`tune`.
 
 Minimises the tracking cost J (:func:`formation_jax.tracking_cost`) over the controller gains with optax
-(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. The gradient is taken in forward
-mode (``diffrax.ForwardMode``, the 12 log-gain directions batched), which costs less than reverse mode here. With
+(Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. The gradient is taken in reverse
+mode through the solver (diffrax's default ``RecursiveCheckpointAdjoint``), measured cheaper than forward mode over
+the 12 gains once XLA compiles the solver's loops as single kernels (``benchmarks/gradients.py``). With
 ``samples > 1`` and a source of dispersed scenarios the cost is averaged over a vmapped batch of them at every
 step.
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -75,21 +74,13 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
 
     def loss(theta):
         kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
-        J = functools.partial(tracking_cost, adjoint=diffrax.ForwardMode())
         if batch is None:
-            return J(with_gains(scenario, kp, kd))
-        return jnp.mean(jax.vmap(lambda s: J(with_gains(s, kp, kd)))(batch))
-
-    def value_and_grad(theta):
-        # forward mode over the 12 log-gains: measured about twice as fast as reverse mode through the
-        # solver here (benchmarks/gradients.py); the primal J comes with the tangents
-        J, lin = jax.linearize(loss, theta)
-        basis = jnp.eye(theta.size, dtype=theta.dtype).reshape((theta.size,) + theta.shape)
-        return J, jax.vmap(lin)(basis).reshape(theta.shape)
+            return tracking_cost(with_gains(scenario, kp, kd))
+        return jnp.mean(jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd)))(batch))
 
     @eqx.filter_jit
     def step(theta, opt_state):
-        J, g = value_and_grad(theta)
+        J, g = jax.value_and_grad(loss)(theta)
         # optax mixes its int32 step count with floats; allow that under a strict-promotion config
         with jax.numpy_dtype_promotion("standard"):
             updates, opt_state = optimizer.update(g, opt_state, theta)

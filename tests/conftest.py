@@ -1,9 +1,13 @@
 """Test-session configuration: float64 and strict dtype promotion, as in diffrax's test suite.
 
-The package itself never flips global JAX configuration at import; the tests (and the command) do.
+The package never flips JAX's configuration at import; the tests (and the command) do. It only adds its
+XLA CPU loop option to ``XLA_FLAGS`` (:mod:`formation_jax._xla_flags`), which must happen before the first
+computation: hence the import here, before any test module runs.
 """
 
 import jax
+
+import formation_jax  # noqa: F401  (sets the XLA CPU option before JAX creates its backends)
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")

@@ -259,8 +259,8 @@ def test_four_cpu_devices_give_the_same_results(tmp_path, mc10):
         import copy, json, sys
         import jax
         jax.config.update("jax_enable_x64", True)
+        import formation_jax as fj  # before the first computation: it adds its XLA option to XLA_FLAGS
         assert jax.device_count() == 4, jax.devices()
-        import formation_jax as fj
         data = json.loads(sys.argv[1])
         mc = fj.monte_carlo(fj.scenario_from_dict(data), chunk={CHUNK}, progress=False)
         mc.to_npz(sys.argv[2])
