@@ -5,7 +5,8 @@ on, rtol = atol = 1e-8, Tsit5). For each adjoint it measures, on one jit-compile
 
 - *forward*: one evaluation of J, ``jax.jit(fj.tracking_cost)`` (the adjoint plays no part in it);
 - *gradient*: ``jax.jit(jax.grad(J))`` with respect to the whole scenario (every floating-point leaf) for the
-  reverse-mode adjoints, ``diffrax.RecursiveCheckpointAdjoint()`` (the default), the same with
+  reverse-mode adjoints, ``diffrax.RecursiveCheckpointAdjoint()`` (the default; also with respect to the 12 gains
+  only, ``gains``, what ``fj.tune`` differentiates), the same with
   ``checkpoints=k``, and ``diffrax.BacksolveAdjoint()``; for forward mode, ``jax.jit(jax.jacfwd(J))`` over the
   12 gains only, with ``diffrax.ForwardMode()``;
   ``BacksolveAdjoint`` cannot differentiate with respect to the horizon (it is diffeqsolve's ``t1``), so
@@ -13,7 +14,7 @@ on, rtol = atol = 1e-8, Tsit5). For each adjoint it measures, on one jit-compile
   integrating the closed loop backwards in time, where the damping of the attitude loop becomes growth,
   so it is run only at the short ``--backsolve-horizons`` (one timed call);
 - the *gradient cost in forward simulations*, t_grad / t_forward, both steady-state medians measured
-  interleaved at the same horizon (the machine may be shared);
+  in alternating blocks at the same horizon (the machine may be shared), through jit's dispatch;
 - memory: XLA's ``memory_analysis()`` of each compiled program (temporary buffers, arguments, outputs), and
   the process's peak RSS after each configuration (monotonic: it only shows growth);
 - compile time: tracing + lowering, and XLA compilation, each separately.
@@ -65,7 +66,7 @@ from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "examples" / "seed_tuning.toml"
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "gradients.json"
-ADJOINT_KINDS = ("default", "checkpoints", "backsolve", "forward")
+ADJOINT_KINDS = ("default", "gains", "checkpoints", "backsolve", "forward")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -120,11 +121,15 @@ def at_horizon(sc: fj.Scenario, horizon_s: float) -> fj.Scenario:
 
 
 def adjoint_configs(args) -> list[dict]:
-    """``name``, ``mode`` ("reverse" | "forward") and the diffrax adjoint of each configuration."""
+    """``name``, ``mode`` ("reverse" | "reverse-gains" | "forward") and the diffrax adjoint of each configuration."""
     out = []
     if "default" in args.adjoint_kinds:
         out.append({"name": "RecursiveCheckpointAdjoint() (default)", "mode": "reverse",
                     "adjoint": diffrax.RecursiveCheckpointAdjoint(), "horizons": args.horizon_list})
+    if "gains" in args.adjoint_kinds:
+        out.append({"name": "RecursiveCheckpointAdjoint(), w.r.t. the 12 gains (what tune does)",
+                    "mode": "reverse-gains", "adjoint": diffrax.RecursiveCheckpointAdjoint(),
+                    "horizons": args.horizon_list})
     if "checkpoints" in args.adjoint_kinds:
         for k in args.checkpoint_list:
             out.append({"name": f"RecursiveCheckpointAdjoint(checkpoints={k})", "mode": "reverse",
@@ -143,8 +148,9 @@ def adjoint_configs(args) -> list[dict]:
 def gradient_function(cfg: dict):
     """``sc -> dJ/dgains`` (12 numbers: kp then kd), jit-compiled with the configuration's adjoint.
 
-    Reverse mode differentiates with respect to the whole scenario and then picks the gains out; forward
-    mode pushes 12 tangents (one per gain) through the solve with ``jax.jacfwd``. With ``fixed_horizon`` the
+    Reverse mode differentiates with respect to the whole scenario and then picks the gains out (or, mode
+    "reverse-gains", with respect to the 12 gains only, as :func:`formation_jax.tune` does); forward mode
+    pushes 12 tangents (one per gain) through the solve with ``jax.jacfwd``. With ``fixed_horizon`` the
     horizon gets no gradient (``BacksolveAdjoint`` rejects a tangent on ``t1``)."""
     adjoint = cfg["adjoint"]
     if cfg["mode"] == "reverse":
@@ -157,11 +163,13 @@ def gradient_function(cfg: dict):
             g = jax.grad(J)(sc)
             return g, jnp.concatenate([g.control.kp, g.control.kd])
     else:
+        diff = jax.grad if cfg["mode"] == "reverse-gains" else jax.jacfwd
+
         def grad(sc):
             def J(gains):
                 return fj.tracking_cost(with_gains(sc, gains[:6], gains[6:]), adjoint=adjoint)
 
-            g = jax.jacfwd(J)(jnp.concatenate([sc.control.kp, sc.control.kd]))
+            g = diff(J)(jnp.concatenate([sc.control.kp, sc.control.kd]))
             return g, g
     return jax.jit(grad)
 
@@ -203,22 +211,31 @@ def max_rss_mib() -> float:
     return rss / (1024 * 1024) if sys.platform == "darwin" else rss / 1024  # bytes on macOS, KiB on Linux
 
 
-def time_pair(f_fwd, f_grad, sc, repeats: int) -> tuple[dict, object]:
-    """Steady-state wall and CPU times of the (compiled) forward and gradient programs, interleaved, and the
-    last gradient. With one repeat there is no warm-up call (for the slow BacksolveAdjoint)."""
+def time_pair(f_fwd, f_grad, sc, repeats: int, block: int = 3) -> tuple[dict, object]:
+    """Steady-state wall and CPU times of the forward and gradient programs, and the last gradient.
+
+    Both are called through ``jax.jit``'s dispatch (a ``Compiled`` object's Python call path adds a fixed
+    ~0.4 ms per call here, which would flatter the ratio of sub-millisecond programs). Each of the ``repeats``
+    rounds times ``block`` forward calls, then ``block`` gradient calls: blocks rather than strict alternation,
+    because the first call after the other program runs slower (the CPU runtime's worker threads are still
+    spinning), and rounds so that a change of machine load hits both. Medians over all calls. With one
+    repeat there is no warm-up call (for the slow BacksolveAdjoint) and one call each."""
     jax.block_until_ready(f_fwd(sc))
     if repeats > 1:
         jax.block_until_ready(f_grad(sc))
+    else:
+        block = 1
     fw, fc, gw, gc = [], [], [], []
+    g = None
     for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        jax.block_until_ready(f_fwd(sc))
-        fw.append(time.perf_counter() - t0)
-        fc.append(time.process_time() - c0)
-        c0, t0 = time.process_time(), time.perf_counter()
-        g = jax.block_until_ready(f_grad(sc))
-        gw.append(time.perf_counter() - t0)
-        gc.append(time.process_time() - c0)
+        for f, wall, cpu in ((f_fwd, fw, fc), (f_grad, gw, gc)):
+            for _ in range(block):
+                c0, t0 = time.process_time(), time.perf_counter()
+                out = jax.block_until_ready(f(sc))
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+                if f is f_grad:
+                    g = out
     med = statistics.median
     return {"forward_wall_s": med(fw), "forward_cpu_s": med(fc), "grad_wall_s": med(gw), "grad_cpu_s": med(gc),
             "forward_wall_all_s": fw, "grad_wall_all_s": gw,
@@ -355,7 +372,8 @@ def print_tables(res: dict) -> None:
               f"{r['max_rss_mib_after']:>8.0f} {r['trace_lower_s']:>8.1f} {r['compile_s']:>10.1f} "
               f"{'-' if diff is None else f'{diff:.1e}':>20}")
     print()
-    print("forward / gradient: steady-state medians of interleaved calls; Nx = t_grad / t_forward at the same horizon.")
+    print("forward / gradient: steady-state medians of calls in alternating blocks; "
+          "Nx = t_grad / t_forward at the same horizon.")
     print("RSS MiB: the process's peak resident set after that configuration (cumulative: it only shows growth).")
     print("rel diff: max over the gains J is sensitive to of |g_i - g_default_i| / |g_default_i|, every horizon run.")
     print()
@@ -406,7 +424,8 @@ def main(argv=None) -> int:
         row = {"name": cfg["name"], "mode": cfg["mode"], "adjoint": repr(cfg["adjoint"])}
         print(f"{cfg['name']}: compiling ...", flush=True)
         try:
-            grad, tl, tc = compile_timed(gradient_function(cfg), scs[cfg["horizons"][0]])
+            grad_jit = gradient_function(cfg)
+            grad, tl, tc = compile_timed(grad_jit, scs[cfg["horizons"][0]])
             row.update(trace_lower_s=tl, compile_s=tc, memory=memory_of(grad), by_horizon=[])
             is_default = cfg["name"].endswith("(default)")
             if is_default:
@@ -414,7 +433,8 @@ def main(argv=None) -> int:
             diffs = []
             for h in cfg["horizons"]:
                 s = scs[h]
-                m, g = time_pair(fwd, grad, s, cfg.get("repeats", args.repeats))
+                repeats = cfg.get("repeats", args.repeats)
+                m, g = time_pair(f_fwd, grad_jit if repeats > 1 else grad, s, repeats)
                 g = np.asarray(g[1])
                 if not np.all(np.isfinite(g)):
                     raise FloatingPointError(f"non-finite gradient at {h:g} s: {g}")
