@@ -16,7 +16,7 @@ and checks the numpy model against formation_jax at rtol = atol = 1e-10.
 Usage (from the repository root)::
 
     python benchmarks/throughput.py --quick            # smoke run, small batches, ~1 min
-    python benchmarks/throughput.py                    # batches 1, 64, 1024, Dopri8
+    python benchmarks/throughput.py                    # batches 1, 64, 1024, Tsit5
     python benchmarks/throughput.py --solver dopri8,tsit5,dopri5 --scipy-samples 50
     python benchmarks/throughput.py --models relative,relative-eci,absolute:1,absolute:4 --solver tsit5
 
@@ -71,8 +71,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance (default 1e-8)")
     ap.add_argument("--atol", type=float, default=None, help="absolute tolerance (default: = rtol)")
     ap.add_argument("--batches", default=None, help='batch sizes, comma-separated (default "1,64,1024")')
-    ap.add_argument("--solver", default="dopri8",
-                    help=f"diffrax solver(s), comma-separated, from {', '.join(SOLVERS)} (default dopri8)")
+    ap.add_argument("--solver", default="tsit5",
+                    help=f"diffrax solver(s), comma-separated, from {', '.join(SOLVERS)} (default tsit5, the package's)")
     ap.add_argument("--scipy-samples", type=int, default=None,
                     help="formations solved one at a time by scipy (default 20)")
     ap.add_argument("--scipy-method", default="RK45", help="solve_ivp method of the baseline (default RK45)")

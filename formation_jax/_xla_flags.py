@@ -8,9 +8,9 @@ kernel, but only loops whose buffers are below ``xla_cpu_small_while_loop_byte_t
 default). diffrax's stage loop is just under that for one follower, and every extra leaf (more followers,
 a cost state, the tangents of forward mode, a Monte Carlo batch) pushes it over.
 
-On the seed tuning scenario (``benchmarks/gradients.py``, 2-core x86_64) raising the threshold makes a
-forward J about 5 times faster and a reverse-mode gradient about 15 times faster; Monte Carlo batches get
-25 to 40 % faster (``benchmarks/montecarlo.py``). Results agree to rounding.
+On the seed tuning scenario (``benchmarks/gradients.py``, 2-core x86_64, 3000 s) raising the threshold takes a
+forward J from 11 to 1.5 ms and its reverse-mode gradient from 210 to 8.9 ms; Monte Carlo batches get 20 to 30 %
+faster (``benchmarks/montecarlo.py``). Results agree to rounding (about 1e-15 relative).
 
 The option only changes how XLA schedules the code it compiles, not what it computes, and only for the
 CPU backend. It is read from the ``XLA_FLAGS`` environment variable when JAX creates its CPU backend (the
