@@ -72,7 +72,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--atol", type=float, default=None, help="absolute tolerance (default: = rtol)")
     ap.add_argument("--batches", default=None, help='batch sizes, comma-separated (default "1,64,1024")')
     ap.add_argument("--solver", default="tsit5",
-                    help=f"diffrax solver(s), comma-separated, from {', '.join(SOLVERS)} (default tsit5, the package's)")
+                    help=f"diffrax solver(s), comma-separated, from {', '.join(SOLVERS)} (default tsit5)")
     ap.add_argument("--scipy-samples", type=int, default=None,
                     help="formations solved one at a time by scipy (default 20)")
     ap.add_argument("--scipy-method", default="RK45", help="solve_ivp method of the baseline (default RK45)")
