@@ -28,7 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     help="samples per compiled batch (default: min(samples, 1024)); bounds memory")
     mc.add_argument("--stepping", choices=("independent", "shared"), default="independent",
                     help="independent: every sample keeps its own adaptive steps (default); shared: one step size "
-                         "per group of --group samples, error norm the maximum over them (3-4x faster, equal to "
+                         "per group of --group samples, error norm the maximum over them (about 3x faster, equal to "
                          "tolerance)")
     mc.add_argument("--group", type=int, default=None,
                     help="with --stepping shared: samples per shared step sequence (default 512)")

@@ -28,14 +28,8 @@ def cost_weights(sc: Scenario) -> CostWeights:
     return CostWeights(t.weight_position, t.weight_attitude, t.weight_control, t.horizon_s)
 
 
-def running_cost(t, y: FormationState, prm: ModelParams, controller, w: CostWeights):
-    """The integrand of J (already divided by the horizon)."""
-    lk = leader_kinematics(y, prm)
-    F, tau = controller(t, y, lk, prm)
-    return _integrand(y, controller, F, tau, w)
-
-
-def _integrand(y: FormationState, controller, F, tau, w: CostWeights):
+def running_cost(y: FormationState, controller, F, tau, w: CostWeights):
+    """The integrand of J (already divided by the horizon), given the controller's output ``F``, ``tau``."""
     e_p = y.p - controller.position_m
     eps = attitude_error(y.q, controller.attitude)[..., 1:]
     per = (w.position * jnp.sum(e_p**2, axis=-1) + w.attitude * jnp.sum(eps**2, axis=-1)
@@ -47,13 +41,12 @@ def cost_vector_field(t, yc, args):
     """$f$ of the state augmented with the running cost: ``yc = (FormationState, J)``.
 
     The leader kinematics and the controller output are computed once and shared by the state derivative and
-    the integrand (what :func:`formation_vector_field` and :func:`running_cost` would each compute again):
-    reverse mode would otherwise differentiate both copies."""
+    the integrand (computing them for each would make reverse mode differentiate both copies)."""
     prm, controller, w = args
     y, _ = yc
     lk = leader_kinematics(y, prm)
     F, tau = controller(t, y, lk, prm)
-    return state_derivative(y, prm, lk, F, tau), _integrand(y, controller, F, tau, w)
+    return state_derivative(y, prm, lk, F, tau), running_cost(y, controller, F, tau, w)
 
 
 def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=None, throw=True):

@@ -24,8 +24,8 @@ Two ways for the batch to meet the solver (``stepping``):
   up to whole groups per device, and the extra samples of a last, partial group are solved and dropped). A sample
   whose follower goes below the Earth's surface is frozen there (its derivatives set to zero), and non-finite
   samples are left out of the error norm, so one bad sample cannot stall its group; it is reported in ``status``,
-  and only its group-mates' step sequence (not their accuracy) depends on it. Measured on 2 CPU cores, this is 3 to
-  4 times faster than ``"independent"`` (``benchmarks/montecarlo.py``).
+  and only its group-mates' step sequence (not their accuracy) depends on it. Measured on 2 CPU cores, this is about 3
+  times faster than ``"independent"`` (``benchmarks/montecarlo.py``).
 
 Status codes (``MonteCarloResult.status``, one per sample): 0 = solved; 1 to 13 = diffrax's result code of a solve
 that did not reach the end (``diffrax.RESULTS``: 1 = maximum steps reached, 10 = minimum step size reached, ...);

@@ -5,8 +5,9 @@ at a fixed cost of tens of nanoseconds each. A diffrax solve is a while loop ove
 loop over Runge-Kutta stages, each stage a few hundred small kernels: for one formation (a state of 22
 numbers) that fixed cost is most of the run time. XLA can instead compile a whole while loop into one
 kernel, but only loops whose buffers are below ``xla_cpu_small_while_loop_byte_threshold`` (1 kB by
-default). diffrax's stage loop is just under that for one follower, and every extra leaf (more followers,
-a cost state, the tangents of forward mode, a Monte Carlo batch) pushes it over.
+default). The loops of a diffrax solve are over that already for one formation (the step loop carries the
+solver's and controller's state, the stage loop seven stage buffers per state leaf), and more so with more
+followers, a cost state, forward-mode tangents or a Monte Carlo batch.
 
 On the seed tuning scenario (``benchmarks/gradients.py``, 2-core x86_64, 3000 s) raising the threshold takes a
 forward J from 11 to 1.5 ms and its reverse-mode gradient from 210 to 8.9 ms; Monte Carlo batches get 20 to 30 %
