@@ -53,7 +53,7 @@ def test_opt_out(monkeypatch, value, changes):
         assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={ENTRY}"
 
 
-def test_already_set_is_left_alone(monkeypatch):
+def test_already_set_is_left_alone():
     env = {"XLA_FLAGS": f"--xla_backend_extra_options={xf.OPTION}=7"}
     assert not xf.apply(env)
     assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={xf.OPTION}=7"
