@@ -5,9 +5,10 @@ on, rtol = atol = 1e-8, Tsit5). For each adjoint it measures, on one jit-compile
 
 - *forward*: one evaluation of J, ``jax.jit(fj.tracking_cost)`` (the adjoint plays no part in it);
 - *gradient*: ``jax.jit(jax.grad(J))`` with respect to the whole scenario (every floating-point leaf) for the
-  reverse-mode adjoints, ``diffrax.RecursiveCheckpointAdjoint()`` (the default; also with respect to the 12 gains
-  only, ``gains``, what ``fj.tune`` differentiates), the same with
-  ``checkpoints=k``, and ``diffrax.BacksolveAdjoint()``; for forward mode, ``jax.jit(jax.jacfwd(J))`` over the
+  reverse-mode adjoints: ``fj.DiscreteAdjoint()`` (the package's default; also with respect to the 12 gains
+  only, ``gains``, what ``fj.tune`` differentiates), ``diffrax.RecursiveCheckpointAdjoint()`` (diffrax's default,
+  ``recursive``: whole scenario and gains only), the same with ``checkpoints=k``, and
+  ``diffrax.BacksolveAdjoint()``; for forward mode, ``jax.jit(jax.jacfwd(J))`` over the
   12 gains only, with ``diffrax.ForwardMode()``;
   ``BacksolveAdjoint`` cannot differentiate with respect to the horizon (it is diffeqsolve's ``t1``), so
   there the horizon is held fixed (``lax.stop_gradient``); its backward solve reconstructs the state by
@@ -66,7 +67,7 @@ from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "examples" / "seed_tuning.toml"
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "gradients.json"
-ADJOINT_KINDS = ("default", "gains", "checkpoints", "backsolve", "forward")
+ADJOINT_KINDS = ("default", "gains", "recursive", "checkpoints", "backsolve", "forward")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -124,10 +125,15 @@ def adjoint_configs(args) -> list[dict]:
     """``name``, ``mode`` ("reverse" | "reverse-gains" | "forward") and the diffrax adjoint of each configuration."""
     out = []
     if "default" in args.adjoint_kinds:
-        out.append({"name": "RecursiveCheckpointAdjoint() (default)", "mode": "reverse",
-                    "adjoint": diffrax.RecursiveCheckpointAdjoint(), "horizons": args.horizon_list})
+        out.append({"name": "fj.DiscreteAdjoint() (default)", "mode": "reverse",
+                    "adjoint": fj.DiscreteAdjoint(), "horizons": args.horizon_list})
     if "gains" in args.adjoint_kinds:
-        out.append({"name": "RecursiveCheckpointAdjoint(), w.r.t. the 12 gains (what tune does)",
+        out.append({"name": "fj.DiscreteAdjoint(), w.r.t. the 12 gains (what tune does)",
+                    "mode": "reverse-gains", "adjoint": fj.DiscreteAdjoint(), "horizons": args.horizon_list})
+    if "recursive" in args.adjoint_kinds:
+        out.append({"name": "RecursiveCheckpointAdjoint() (diffrax's default)", "mode": "reverse",
+                    "adjoint": diffrax.RecursiveCheckpointAdjoint(), "horizons": args.horizon_list})
+        out.append({"name": "RecursiveCheckpointAdjoint(), w.r.t. the 12 gains",
                     "mode": "reverse-gains", "adjoint": diffrax.RecursiveCheckpointAdjoint(),
                     "horizons": args.horizon_list})
     if "checkpoints" in args.adjoint_kinds:

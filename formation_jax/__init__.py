@@ -21,6 +21,7 @@ from . import _perturbations as perturbations
 from . import _quaternion as quaternion
 from . import _rigid_body as rigid_body
 from . import plots as plots
+from ._adjoint import DiscreteAdjoint as DiscreteAdjoint
 from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController

@@ -11,6 +11,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from ._adjoint import DiscreteAdjoint, final_state
 from ._control.base import attitude_error
 from ._dynamics import FormationState, ModelParams, initial_state, leader_kinematics, state_derivative
 from ._scenario import Scenario, Tuning, _require_x64
@@ -55,10 +56,20 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     Differentiable with respect to every floating-point leaf (gains included); weights and horizon from
     the scenario's ``[tuning]`` section (defaults when it has none).
 
+    Args:
+        scenario: a scenario with a ``[control]`` section.
+        solver: a diffrax solver; default ``diffrax.Tsit5()``.
+        adjoint: how ``jax.grad`` differentiates the solve: default :class:`formation_jax.DiscreteAdjoint`
+            (the transposed accepted steps; explicit Runge-Kutta solvers, reverse mode only), or any diffrax
+            adjoint, e.g. ``diffrax.RecursiveCheckpointAdjoint()`` (memory independent of the steps) or
+            ``diffrax.ForwardMode()`` (for ``jax.jvp`` / ``jax.jacfwd``).
+        max_steps: solver step limit; default ``scenario.simulation.max_steps``.
+        throw: raise if the solve fails (e.g. runs out of steps).
+
     Raises:
         ValueError: the scenario has no controller (``[control] kind = "none"`` or no section).
     """
-    from ._simulate import integrate
+    from ._simulate import DEFAULT_SOLVER, integrate
 
     _require_x64()
     if scenario.control is None:
@@ -66,6 +77,15 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     w = cost_weights(scenario)
     y0 = (initial_state(scenario), jnp.zeros_like(w.horizon_s))
     prm = ModelParams.from_scenario(scenario)
-    sol = integrate(scenario, cost_vector_field, y0, (prm, scenario.control, w), t1=w.horizon_s, ts=None,
+    args = (prm, scenario.control, w)
+    if adjoint is None:
+        adjoint = DiscreteAdjoint()
+    if isinstance(adjoint, DiscreteAdjoint):
+        sim = scenario.simulation
+        _, J = final_state(cost_vector_field, DEFAULT_SOLVER() if solver is None else solver, y0, args,
+                           w.horizon_s, rtol=sim.rtol, atol=sim.atol,
+                           max_steps=sim.max_steps if max_steps is None else max_steps, adjoint=adjoint, throw=throw)
+        return J
+    sol = integrate(scenario, cost_vector_field, y0, args, t1=w.horizon_s, ts=None,
                     solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw)
     return sol.ys[1][-1]

@@ -2,8 +2,9 @@ r"""Gradient-based gain tuning through whole trajectories: :func:`tune`.
 
 Minimises the tracking cost J (:func:`formation_jax.tracking_cost`) over the controller gains with optax
 (Adam by default) on log-gains, $k = e^\theta$, so the gains stay positive. The gradient is taken in reverse
-mode through the solver (diffrax's default ``RecursiveCheckpointAdjoint``), measured cheaper than forward mode over
-the 12 gains once XLA compiles the solver's loops as single kernels (``benchmarks/gradients.py``). With
+mode through the solver with :class:`formation_jax.DiscreteAdjoint` (the transposed accepted Runge-Kutta steps,
+:func:`formation_jax.tracking_cost`'s default), measured cheaper than diffrax's ``RecursiveCheckpointAdjoint``
+and than forward mode over the 12 gains (``benchmarks/gradients.py``). With
 ``samples > 1`` and a source of dispersed scenarios the cost is averaged over a vmapped batch of them at every
 step.
 """
@@ -39,7 +40,7 @@ def dispersed_scenarios(scenario: Scenario, samples: int) -> Scenario:
 def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float | None = None,
          optimizer: optax.GradientTransformation | None = None,
          dispersed: Callable[[Scenario, int], Scenario] | None = None, samples: int | None = None,
-         progress: bool = True, callback: Callable[[int, float], None] | None = None):
+         progress: bool = True, callback: Callable[[int, float], None] | None = None, adjoint=None):
     """Tune the gains of ``scenario.control`` to minimise the tracking cost.
 
     Args:
@@ -52,6 +53,9 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
             nominal scenario only.
         progress: show a progress bar (tqdm).
         callback: called as ``callback(step, J)`` with the cost of the gains before each update.
+        adjoint: passed to :func:`formation_jax.tracking_cost`; default :class:`formation_jax.DiscreteAdjoint`
+            (e.g. ``DiscreteAdjoint(max_steps=...)`` for solves of more than 4096 steps, or
+            ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the steps).
 
     Returns:
         ``(tuned_scenario, history)``: ``history`` holds J before each of the ``steps`` updates, then J of
@@ -75,8 +79,8 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
     def loss(theta):
         kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
         if batch is None:
-            return tracking_cost(with_gains(scenario, kp, kd))
-        return jnp.mean(jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd)))(batch))
+            return tracking_cost(with_gains(scenario, kp, kd), adjoint=adjoint)
+        return jnp.mean(jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd), adjoint=adjoint))(batch))
 
     @eqx.filter_jit
     def step(theta, opt_state):

@@ -1,0 +1,190 @@
+r"""The discrete adjoint of an explicit Runge-Kutta solve over its accepted steps: :class:`DiscreteAdjoint`.
+
+diffrax's default ``RecursiveCheckpointAdjoint`` differentiates the whole solver loop: every step, rejected
+ones included, is recomputed from checkpoints and its stage loop is recomputed once more to be transposed. For
+the short, cheap steps of a formation solve that bookkeeping, not the vector field, is most of the cost of a
+gradient (``benchmarks/gradients.py``).
+
+:class:`DiscreteAdjoint` computes the same gradient (the derivative of the discrete solution with the step sizes
+held fixed, which is what diffrax's adjoints compute too) in two passes:
+
+1. *forward*: diffrax's solve, unchanged, saving the state after every accepted step
+   (``SaveAt(t0=True, steps=True)``): $t_0 < t_1 < \dots < t_n = T$ and $y_0, \dots, y_n$;
+2. *backward*: for $k = n-1, \dots, 0$, the transpose of the Runge-Kutta step
+   $y_{k+1} = y_k + h \sum_i b_i k_i$, $k_i = f(t_k + c_i h, y_k + h \sum_{j<i} a_{ij} k_j)$, $h = t_{k+1} - t_k$:
+   the stage inputs are recomputed from $y_k$, then with $\bar k_i = h b_i \bar y_{k+1} + h \sum_{j>i} a_{ji}
+   \bar u_j$ and $\bar u_i = (\partial f / \partial y)^T \bar k_i$ taken from stage $s$ down to 1,
+   $\bar y_k = \bar y_{k+1} + \sum_i \bar u_i$ and $\bar\theta \mathrel{+}= \sum_i (\partial f/\partial\theta)^T
+   \bar k_i$.
+
+The tableau ($a$, $b$, $c$) is the diffrax solver's own (``solver.tableau``), so the backward pass transposes exactly
+the steps the forward pass took; rejected steps cost nothing. Cotangents are computed only for the inputs being
+differentiated (``jax.grad`` with respect to the gains does not pay for the model parameters). Memory: the saved
+states, ``max_steps`` of them (allocated whole, so keep it near the steps a solve takes). Reverse mode only:
+``jax.jvp`` / ``jax.jacfwd`` need ``diffrax.ForwardMode()``.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+
+class DiscreteAdjoint(eqx.Module):
+    """Reverse-mode gradients of a solve by the transposed Runge-Kutta steps of its accepted steps.
+
+    Pass it as ``adjoint=`` to :func:`formation_jax.tracking_cost` (the default there and in
+    :func:`formation_jax.tune`). The gradient equals diffrax's ``RecursiveCheckpointAdjoint`` gradient to rounding
+    (the tests check it) and costs about half as much on the seed tuning scenario (``benchmarks/gradients.py``).
+
+    Args:
+        max_steps: how many accepted steps the forward pass can store (and the solve's step limit while
+            differentiating). A differentiated solve that needs more steps raises an error saying so: raise it,
+            or pass ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the steps.
+
+    Only explicit Runge-Kutta solvers (diffrax's ``AbstractERK``: ``Tsit5``, ``Dopri5``, ``Dopri8``, ...) and
+    reverse mode.
+    """
+
+    max_steps: int = eqx.field(static=True, default=4096)
+
+    def __check_init__(self):
+        if not isinstance(self.max_steps, int) or isinstance(self.max_steps, bool) or self.max_steps <= 0:
+            raise ValueError(f"DiscreteAdjoint(max_steps=...) must be a positive integer, got {self.max_steps!r}")
+
+
+def _tableau(solver):
+    if not isinstance(solver, diffrax.AbstractERK):
+        raise ValueError(f"DiscreteAdjoint needs an explicit Runge-Kutta solver (diffrax.AbstractERK, e.g. "
+                         f"diffrax.Tsit5()), got {type(solver).__name__}")
+    tab = solver.tableau
+    b = np.asarray(tab.b_sol, dtype=np.float64)
+    s = len(b)
+    a = np.zeros((s, s))
+    for i, row in enumerate(tab.a_lower):
+        a[i + 1, : len(row)] = row
+    c = np.concatenate([[0.0], np.asarray(tab.c, dtype=np.float64)])
+    # trailing stages with b_i = 0 (the FSAL stage of Tsit5, Dopri5) do not enter y_{k+1}
+    last = int(np.max(np.nonzero(b)[0])) + 1
+    return a[:last, :last], b[:last], c[:last]
+
+
+def _step_transpose(f, tab, t, z, h, theta, zbar, with_h: bool):
+    """$(\\bar y_k, \\bar\\theta, \\bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \\theta, h)$ for the cotangent
+    ``zbar`` of $y_{k+1}$ ($\\bar h$ only when ``with_h``, else 0).
+
+    Two ``fori_loop``s over the stages: forward (the stage inputs), then transposed (each stage's VJP, its
+    evaluation redone). One copy of the vector field and of its VJP in the program: the straight-line stages were
+    measured 14 % faster per step but ten times slower to compile (80 s against 8 s); a ``lax.scan`` whose
+    transpose keeps the residuals instead of re-evaluating was slower still."""
+    a, b, c = (jnp.asarray(x, dtype=z.dtype) for x in tab)
+    s, n = len(tab[1]), z.shape[0]
+
+    def stage_input(i, K):
+        return z + h * jnp.sum(a[i][:, None] * K, axis=0)
+
+    def forward(i, carry):
+        K, Z = carry
+        Zi = stage_input(i, K)
+        return K.at[i].set(f(t + c[i] * h, Zi, theta)), Z.at[i].set(Zi)
+
+    zeros = jnp.zeros((s, n), z.dtype)
+    K, Z = jax.lax.fori_loop(0, s, forward, (zeros, zeros))
+    hbar = jnp.vdot(b @ K, zbar) if with_h else jnp.zeros_like(h)
+
+    def backward(k, carry):
+        U, zb, thb, hbar = carry
+        i = s - 1 - k
+        # kbar_i = h (b_i ybar_{k+1} + sum_{j>i} a_ji ubar_j); rows j <= i of U are still zero
+        kbar = h * (b[i] * zbar + jnp.sum(a[:, i][:, None] * U, axis=0))
+        if with_h:
+            _, pull = jax.vjp(lambda Zi, th, ti: f(ti, Zi, th), Z[i], theta, t + c[i] * h)
+            ub, th_i, t_i = pull(kbar)
+            hbar = hbar + jnp.vdot(jnp.sum(a[i][:, None] * K, axis=0), ub) + c[i] * t_i
+        else:
+            _, pull = jax.vjp(lambda Zi, th: f(t + c[i] * h, Zi, th), Z[i], theta)
+            ub, th_i = pull(kbar)
+        return U.at[i].set(ub), zb + ub, jax.tree.map(jnp.add, thb, th_i), hbar
+
+    th0 = jax.tree.map(jnp.zeros_like, theta)
+    _, zb, thb, hbar = jax.lax.fori_loop(0, s, backward, (zeros, zbar, th0, hbar))
+    return zb, thb, hbar
+
+
+def _solve(vector_field, solver, y0, args, t1, rtol, atol, max_steps, saveat, throw):
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field), solver, t0=jnp.zeros_like(t1), t1=t1, dt0=None, y0=y0, args=args,
+        saveat=saveat, stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        adjoint=diffrax.RecursiveCheckpointAdjoint(), max_steps=max_steps, throw=throw)
+
+
+@eqx.filter_custom_vjp
+def _final_state(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
+    """$y(t_1)$ of ``vector_field`` from $t = 0$; ``vjp_arg = (y0, args, t1)``. ``max_steps = (limit of the
+    solve when not differentiated, steps stored when differentiated)``."""
+    y0, args, t1 = vjp_arg
+    sol = _solve(vector_field, solver, y0, args, t1, rtol, atol, max_steps[0], diffrax.SaveAt(t1=True), throw)
+    return jax.tree.map(lambda x: x[-1], sol.ys)
+
+
+@_final_state.def_fwd
+def _final_state_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
+    y0, args, t1 = vjp_arg
+    z0, unravel = ravel_pytree(y0)
+
+    def f(t, z, a):
+        return ravel_pytree(vector_field(t, unravel(z), a))[0]
+
+    cap = min(max_steps)  # never more steps than the solve itself may take
+    sol = _solve(f, solver, z0, args, t1, rtol, atol, cap, diffrax.SaveAt(t0=True, steps=True), False)
+    n = sol.stats["num_accepted_steps"]
+    ok = sol.result == diffrax.RESULTS.successful
+    if throw:
+        n = eqx.error_if(n, ~ok, f"DiscreteAdjoint: the differentiated solve did not finish within "
+                                 f"{cap} steps (or failed); DiscreteAdjoint(max_steps={max_steps[1]}) stores at most "
+                                 f"that many, the solve may take {max_steps[0]}: raise the smaller one")
+    zn = sol.ys[n]
+    return unravel(zn), (sol.ts, sol.ys, n)
+
+
+@_final_state.def_bwd
+def _final_state_bwd(residuals, ybar, perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
+    ts, zs, n = residuals
+    y0, args, t1 = vjp_arg
+    p_y0, p_args, p_t1 = perturbed
+    z0, unravel = ravel_pytree(y0)
+    ybar = jax.tree.map(lambda g, y: jnp.zeros_like(y) if g is None else g, ybar, y0, is_leaf=lambda x: x is None)
+    zbar = ravel_pytree(ybar)[0]
+    theta, rest = eqx.partition(args, p_args)
+
+    def f(t, z, th):
+        return ravel_pytree(vector_field(t, unravel(z), eqx.combine(th, rest)))[0]
+
+    tab = _tableau(solver)
+    with_h = bool(p_t1)
+    theta0 = jax.tree.map(jnp.zeros_like, theta)
+
+    def body(carry):
+        k, zb, thb, t1b = carry
+        k = k - 1
+        zb, th_k, hb = _step_transpose(f, tab, ts[k], zs[k], ts[k + 1] - ts[k], theta, zb, with_h)
+        t1b = t1b + jnp.where(k == n - 1, hb, 0.0)
+        return k, zb, jax.tree.map(jnp.add, thb, th_k), t1b
+
+    _, zb, thb, t1b = jax.lax.while_loop(lambda c: c[0] > 0, body, (n, zbar, theta0, jnp.zeros_like(t1)))
+    y0bar = jax.tree.map(lambda g, p: g if p else None, unravel(zb), p_y0)
+    return y0bar, thb, (t1b if p_t1 else None)
+
+
+def final_state(vector_field, solver, y0, args, t1, *, rtol, atol, max_steps: int, adjoint: DiscreteAdjoint,
+                throw=True):
+    """$y(t_1)$ of $\\dot y = f(t, y, \\mathrm{args})$, $y(0) = y_0$ (diffrax, ``PIDController(rtol, atol)``, at
+    most ``max_steps`` steps), differentiable in reverse mode by :class:`DiscreteAdjoint` with respect to ``y0``,
+    the floating-point leaves of ``args`` and ``t1``."""
+    _tableau(solver)  # refuse other solvers before tracing the solve
+    return _final_state((y0, args, t1), vector_field, solver, rtol, atol, (max_steps, adjoint.max_steps), throw)
+

@@ -1,0 +1,128 @@
+"""fj.DiscreteAdjoint (the transposed accepted Runge-Kutta steps) against forward mode (diffrax.ForwardMode).
+
+Both differentiate the same discrete solution with the step sizes held fixed, so they agree to rounding: a
+missing or wrong term of the transposed step (a stage, a tableau entry, the step's dependence on the horizon)
+shows up as an O(1) difference. Finite differences are checked in test_control.py, on the default adjoint
+(this one); benchmarks/gradients.py also compares it with diffrax's RecursiveCheckpointAdjoint (agreement to
+1e-14 on the gains)."""
+
+import copy
+import os
+import tomllib
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import formation_jax as fj
+
+EXAMPLE = os.path.join(os.path.dirname(__file__), "..", "examples", "seed_tuning.toml")
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    with open(EXAMPLE, "rb") as fh:
+        data = tomllib.load(fh)
+    data = copy.deepcopy(data)
+    data["tuning"]["horizon_s"] = 300.0
+    data["simulation"].update(duration_s=300.0, output_step_s=300.0)
+    # stronger gains than the example's, so the actuator limits and the attitude loop are active within 300 s
+    data["control"].update(kp=[0.05, 0.05, 0.05, 2e-3, 2e-3, 2e-3], kd=[2.0, 2.0, 2.0, 4e-3, 4e-3, 4e-3])
+    return fj.scenario_from_dict(data, "adjoint.toml")
+
+
+@eqx.filter_jit
+def whole_gradient(sc, adjoint):
+    return jax.grad(lambda s: fj.tracking_cost(s, adjoint=adjoint))(sc)
+
+
+@eqx.filter_jit
+def forward_mode_derivatives(sc, tangents, solver):
+    """dJ along each of a batch of tangent scenarios, by diffrax.ForwardMode."""
+    def jvp(d):
+        return jax.jvp(lambda s: fj.tracking_cost(s, adjoint=diffrax.ForwardMode(), solver=solver), (sc,), (d,))[1]
+
+    return jax.vmap(jvp)(tangents)
+
+
+def random_tangents(sc, n, seed, only=None):
+    """``n`` tangent scenarios: every floating-point leaf (or only those ``only`` selects) times a standard
+    normal, so each leaf contributes its relative sensitivity $x\\,\\partial J/\\partial x$."""
+    leaves, tree = jax.tree.flatten(sc)
+    rng = np.random.default_rng(seed)
+    keep = (None if only is None else
+            {id(x) for x in jax.tree.leaves(only(sc))})
+    out = []
+    for x in leaves:
+        x = jnp.asarray(x)
+        if not jnp.issubdtype(x.dtype, jnp.floating) or (keep is not None and id(x) not in keep):
+            out.append(jnp.zeros((n, *x.shape), x.dtype))
+        else:
+            out.append(x * jnp.asarray(rng.standard_normal((n, *x.shape))))
+    return jax.tree.unflatten(tree, out)
+
+
+def directional(g, tangents):
+    gl = [np.asarray(x) for x in jax.tree.leaves(g)]
+    tl = [np.asarray(x) for x in jax.tree.leaves(tangents)]
+    return np.array([sum(float(np.vdot(a, d[k])) for a, d in zip(gl, tl, strict=True))
+                     for k in range(tl[0].shape[0])])
+
+
+def test_whole_scenario_gradient_matches_forward_mode(scenario):
+    g = whole_gradient(scenario, fj.DiscreteAdjoint())
+    # every path into the solve is exercised: gains (args), the initial state (y0), the horizon (t1 and the
+    # 1/T of the integrand), the model (orbit, masses, drag)
+    for leaf in (g.control.kp, g.control.kd, g.followers.position_m, g.tuning.horizon_s, g.orbit.eccentricity,
+                 g.followers.mass_kg, g.perturbations.drag_coefficient):
+        assert np.all(np.isfinite(leaf)) and np.any(np.asarray(leaf) != 0)
+    # random directions over all leaves at once, and over the horizon alone (its d/dt1 term is the one
+    # the transposed steps add by hand)
+    t_all = random_tangents(scenario, 3, seed=0)
+    t_h = random_tangents(scenario, 1, seed=1, only=lambda s: s.tuning.horizon_s)
+    tangents = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), t_all, t_h)
+    fwd = np.asarray(forward_mode_derivatives(scenario, tangents, diffrax.Tsit5()))
+    np.testing.assert_allclose(directional(g, tangents), fwd, rtol=1e-8)
+    assert np.all(np.abs(fwd) > 1e-3 * abs(float(fj.tracking_cost(scenario))))
+
+
+def test_other_tableau_and_vmap(scenario):
+    # Dopri5: another tableau (7 stages, FSAL) read from diffrax
+    dopri = diffrax.Dopri5()
+    g = whole_gradient_with(scenario, dopri)
+    tangents = random_tangents(scenario, 2, seed=2, only=lambda s: (s.control.kp, s.control.kd))
+    fwd = np.asarray(forward_mode_derivatives(scenario, tangents, dopri))
+    np.testing.assert_allclose(directional(g, tangents), fwd, rtol=1e-8)
+    # under vmap (as fj.tune averages over dispersed scenarios): each member has its own accepted steps
+    scales = jnp.array([1.0, 3.0])
+    batch = jax.vmap(lambda k: eqx.tree_at(lambda s: s.control.kp, scenario, scenario.control.kp * k))(scales)
+    g_batch = eqx.filter_jit(jax.vmap(lambda s: whole_gradient(s, fj.DiscreteAdjoint())))(batch)
+    kp_batch = np.asarray(g_batch.control.kp)
+    for k, row in zip(scales, kp_batch, strict=True):
+        one = eqx.tree_at(lambda s: s.control.kp, scenario, scenario.control.kp * k)
+        ref = np.asarray(whole_gradient(one, fj.DiscreteAdjoint()).control.kp)
+        np.testing.assert_allclose(row, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref)))
+    assert not np.allclose(kp_batch[0], kp_batch[1], rtol=1e-3)
+
+
+@eqx.filter_jit
+def whole_gradient_with(sc, solver):
+    return jax.grad(lambda s: fj.tracking_cost(s, solver=solver))(sc)
+
+
+def test_bad_configurations(scenario):
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="DiscreteAdjoint\\(max_steps"):
+            fj.DiscreteAdjoint(max_steps=bad)
+    with pytest.raises(ValueError, match="explicit Runge-Kutta.*Kvaerno5"):
+        fj.tracking_cost(scenario, solver=diffrax.Kvaerno5())
+    # more steps than it can store: an error that names the limit, not a silently truncated gradient
+    with pytest.raises(Exception, match="DiscreteAdjoint: the differentiated solve did not finish within 5 steps"):
+        jax.block_until_ready(whole_gradient(scenario, fj.DiscreteAdjoint(max_steps=5)))
+    # forward mode needs diffrax.ForwardMode(): JAX refuses a custom-VJP function under jvp
+    with pytest.raises(TypeError, match="custom_vjp"):
+        jax.jvp(lambda k: fj.tracking_cost(eqx.tree_at(lambda s: s.control.kp, scenario, k)),
+                (scenario.control.kp,), (scenario.control.kp,))
