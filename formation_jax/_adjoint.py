@@ -2,8 +2,8 @@ r"""The discrete adjoint of an explicit Runge-Kutta solve over its accepted step
 
 diffrax's default ``RecursiveCheckpointAdjoint`` differentiates the whole solver loop: every step, rejected
 ones included, is recomputed from checkpoints and its stage loop is recomputed once more to be transposed. For
-the short, cheap steps of a formation solve that bookkeeping, not the vector field, is most of the cost of a
-gradient (``benchmarks/gradients.py``).
+the short, cheap steps of a formation solve that bookkeeping is a large part of the cost of a gradient
+(``benchmarks/gradients.py``).
 
 :class:`DiscreteAdjoint` computes the same gradient (the derivative of the discrete solution with the step sizes
 held fixed, which is what diffrax's adjoints compute too) in two passes:
@@ -20,7 +20,7 @@ held fixed, which is what diffrax's adjoints compute too) in two passes:
 The tableau ($a$, $b$, $c$) is the diffrax solver's own (``solver.tableau``), so the backward pass transposes exactly
 the steps the forward pass took; rejected steps cost nothing. Cotangents are computed only for the inputs being
 differentiated (``jax.grad`` with respect to the gains does not pay for the model parameters). Memory: the saved
-states, ``max_steps`` of them (allocated whole, so keep it near the steps a solve takes). Reverse mode only:
+states, room for ``max_steps`` of them (allocated whole; the limit counts rejected steps too). Reverse mode only:
 ``jax.jvp`` / ``jax.jacfwd`` need ``diffrax.ForwardMode()``.
 """
 
@@ -39,12 +39,15 @@ class DiscreteAdjoint(eqx.Module):
 
     Pass it as ``adjoint=`` to :func:`formation_jax.tracking_cost` (the default there and in
     :func:`formation_jax.tune`). The gradient equals diffrax's ``RecursiveCheckpointAdjoint`` gradient to rounding
-    (the tests check it) and costs about half as much on the seed tuning scenario (``benchmarks/gradients.py``).
+    (8e-13 on the gains of the seed tuning scenario; the tests check it against ``diffrax.ForwardMode``). There a
+    gradient with respect to the gains costs 3.2 to 3.9 forward simulations, against 3.9 to 4.7 with
+    ``RecursiveCheckpointAdjoint`` (``benchmarks/gradients.py``).
 
     Args:
-        max_steps: how many accepted steps the forward pass can store (and the solve's step limit while
-            differentiating). A differentiated solve that needs more steps raises an error saying so: raise it,
-            or pass ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the steps.
+        max_steps: how many steps the forward pass can store (and the solve's step limit, accepted and rejected
+            steps together, while differentiated; default 4096). A differentiated solve that needs more steps
+            raises an error saying so: raise it, or pass ``diffrax.RecursiveCheckpointAdjoint()``, whose memory
+            does not grow with the steps.
 
     Only explicit Runge-Kutta solvers (diffrax's ``AbstractERK``: ``Tsit5``, ``Dopri5``, ``Dopri8``, ...) and
     reverse mode.
