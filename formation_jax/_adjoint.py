@@ -8,19 +8,20 @@ the short, cheap steps of a formation solve that bookkeeping is a large part of 
 :class:`DiscreteAdjoint` computes the same gradient (the derivative of the discrete solution with the step sizes
 held fixed, which is what diffrax's adjoints compute too) in two passes:
 
-1. *forward*: diffrax's solve, unchanged, saving the state after every accepted step
-   (``SaveAt(t0=True, steps=True)``): $t_0 < t_1 < \dots < t_n = T$ and $y_0, \dots, y_n$;
+1. *forward*: diffrax's solve, unchanged, keeping its dense output (``SaveAt(dense=True)``): for every accepted
+   step $k$ its start $t_k$ ($t_0 < t_1 < \dots < t_n = T$), its state $y_k$ and its stage increments $h k_i$;
 2. *backward*: for $k = n-1, \dots, 0$, the transpose of the Runge-Kutta step
    $y_{k+1} = y_k + h \sum_i b_i k_i$, $k_i = f(t_k + c_i h, y_k + h \sum_{j<i} a_{ij} k_j)$, $h = t_{k+1} - t_k$:
-   the stage inputs are recomputed from $y_k$, then with $\bar k_i = h b_i \bar y_{k+1} + h \sum_{j>i} a_{ji}
-   \bar u_j$ and $\bar u_i = (\partial f / \partial y)^T \bar k_i$ taken from stage $s$ down to 1,
+   the stage inputs $y_k + h \sum_j a_{ij} k_j$ come from the stored increments (no stage is evaluated again),
+   then with $\bar k_i = h b_i \bar y_{k+1} + h \sum_{j>i} a_{ji} \bar u_j$ and
+   $\bar u_i = (\partial f / \partial y)^T \bar k_i$ taken from stage $s$ down to 1,
    $\bar y_k = \bar y_{k+1} + \sum_i \bar u_i$ and $\bar\theta \mathrel{+}= \sum_i (\partial f/\partial\theta)^T
    \bar k_i$.
 
 The tableau ($a$, $b$, $c$) is the diffrax solver's own (``solver.tableau``), so the backward pass transposes exactly
 the steps the forward pass took; rejected steps cost nothing. Cotangents are computed only for the inputs being
-differentiated (``jax.grad`` with respect to the gains does not pay for the model parameters). Memory: the saved
-states, room for ``max_steps`` of them (allocated whole; the limit counts rejected steps too). Reverse mode only:
+differentiated (``jax.grad`` with respect to the gains does not pay for the model parameters). Memory: the dense
+output, room for ``max_steps`` steps of it (allocated whole; the limit counts rejected steps too). Reverse mode only:
 ``jax.jvp`` / ``jax.jacfwd`` need ``diffrax.ForwardMode()``.
 """
 
@@ -76,45 +77,36 @@ def _tableau(solver):
     return a[:last, :last], b[:last], c[:last]
 
 
-def _step_transpose(f, tab, t, z, h, theta, zbar, with_h: bool):
+def _step_transpose(f, tab, t, z, h, dz, theta, zbar, with_h: bool):
     """$(\\bar y_k, \\bar\\theta, \\bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \\theta, h)$ for the cotangent
-    ``zbar`` of $y_{k+1}$ ($\\bar h$ only when ``with_h``, else 0).
+    ``zbar`` of $y_{k+1}$ ($\\bar h$ only when ``with_h``, else 0), given the step's stage increments
+    ``dz`` $= h k_i$ (diffrax's dense output of the forward solve, so no stage is evaluated again to find them).
 
-    Two ``fori_loop``s over the stages: forward (the stage inputs), then transposed (each stage's VJP, its
-    evaluation redone). One copy of the vector field and of its VJP in the program: the straight-line stages were
-    measured 14 % faster per step but ten times slower to compile (80 s against 8 s); a ``lax.scan`` whose
-    transpose keeps the residuals instead of re-evaluating was slower still."""
+    One ``fori_loop`` over the stages, transposed: one copy of the vector field's VJP in the program. The
+    straight-line stages were measured 14 % faster per step but ten times slower to compile (80 s against 8 s)."""
     a, b, c = (jnp.asarray(x, dtype=z.dtype) for x in tab)
-    s, n = len(tab[1]), z.shape[0]
-
-    def stage_input(i, K):
-        return z + h * jnp.sum(a[i][:, None] * K, axis=0)
-
-    def forward(i, carry):
-        K, Z = carry
-        Zi = stage_input(i, K)
-        return K.at[i].set(f(t + c[i] * h, Zi, theta)), Z.at[i].set(Zi)
-
-    zeros = jnp.zeros((s, n), z.dtype)
-    K, Z = jax.lax.fori_loop(0, s, forward, (zeros, zeros))
-    hbar = jnp.vdot(b @ K, zbar) if with_h else jnp.zeros_like(h)
+    s = len(tab[1])
+    dz = dz[:s]
+    hbar = jnp.vdot(b @ dz, zbar) / h if with_h else jnp.zeros_like(h)
 
     def backward(k, carry):
         U, zb, thb, hbar = carry
         i = s - 1 - k
+        Zi = z + jnp.sum(a[i][:, None] * dz, axis=0)  # the stage input
         # kbar_i = h (b_i ybar_{k+1} + sum_{j>i} a_ji ubar_j); rows j <= i of U are still zero
         kbar = h * (b[i] * zbar + jnp.sum(a[:, i][:, None] * U, axis=0))
         if with_h:
-            _, pull = jax.vjp(lambda Zi, th, ti: f(ti, Zi, th), Z[i], theta, t + c[i] * h)
+            _, pull = jax.vjp(lambda Zi, th, ti: f(ti, Zi, th), Zi, theta, t + c[i] * h)
             ub, th_i, t_i = pull(kbar)
-            hbar = hbar + jnp.vdot(jnp.sum(a[i][:, None] * K, axis=0), ub) + c[i] * t_i
+            hbar = hbar + jnp.vdot(Zi - z, ub) / h + c[i] * t_i
         else:
-            _, pull = jax.vjp(lambda Zi, th: f(t + c[i] * h, Zi, th), Z[i], theta)
+            _, pull = jax.vjp(lambda Zi, th: f(t + c[i] * h, Zi, th), Zi, theta)
             ub, th_i = pull(kbar)
         return U.at[i].set(ub), zb + ub, jax.tree.map(jnp.add, thb, th_i), hbar
 
     th0 = jax.tree.map(jnp.zeros_like, theta)
-    _, zb, thb, hbar = jax.lax.fori_loop(0, s, backward, (zeros, zbar, th0, hbar))
+    U0 = jnp.zeros((s, z.shape[0]), z.dtype)
+    _, zb, thb, hbar = jax.lax.fori_loop(0, s, backward, (U0, zbar, th0, hbar))
     return zb, thb, hbar
 
 
@@ -143,20 +135,20 @@ def _final_state_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_s
         return ravel_pytree(vector_field(t, unravel(z), a))[0]
 
     cap = min(max_steps)  # never more steps than the solve itself may take
-    sol = _solve(f, solver, z0, args, t1, rtol, atol, cap, diffrax.SaveAt(t0=True, steps=True), False)
+    sol = _solve(f, solver, z0, args, t1, rtol, atol, cap, diffrax.SaveAt(t1=True, dense=True), False)
     n = sol.stats["num_accepted_steps"]
     ok = sol.result == diffrax.RESULTS.successful
     if throw:
         n = eqx.error_if(n, ~ok, f"DiscreteAdjoint: the differentiated solve did not finish within "
                                  f"{cap} steps (or failed); DiscreteAdjoint(max_steps={max_steps[1]}) stores at most "
                                  f"that many, the solve may take {max_steps[0]}: raise the smaller one")
-    zn = sol.ys[n]
-    return unravel(zn), (sol.ts, sol.ys, n)
+    dense = sol.interpolation  # per accepted step k: its start t_k, state y_k and stage increments h k_i
+    return unravel(sol.ys[-1]), (dense.ts, dense.infos["y0"], dense.infos["k"], n)
 
 
 @_final_state.def_bwd
 def _final_state_bwd(residuals, ybar, perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
-    ts, zs, n = residuals
+    ts, zs, dzs, n = residuals
     y0, args, t1 = vjp_arg
     p_y0, p_args, p_t1 = perturbed
     z0, unravel = ravel_pytree(y0)
@@ -174,7 +166,7 @@ def _final_state_bwd(residuals, ybar, perturbed, vjp_arg, vector_field, solver, 
     def body(carry):
         k, zb, thb, t1b = carry
         k = k - 1
-        zb, th_k, hb = _step_transpose(f, tab, ts[k], zs[k], ts[k + 1] - ts[k], theta, zb, with_h)
+        zb, th_k, hb = _step_transpose(f, tab, ts[k], zs[k], ts[k + 1] - ts[k], dzs[k], theta, zb, with_h)
         t1b = t1b + jnp.where(k == n - 1, hb, 0.0)
         return k, zb, jax.tree.map(jnp.add, thb, th_k), t1b
 
