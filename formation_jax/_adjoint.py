@@ -41,7 +41,7 @@ class DiscreteAdjoint(eqx.Module):
     Pass it as ``adjoint=`` to :func:`formation_jax.tracking_cost` (the default there and in
     :func:`formation_jax.tune`). The gradient equals diffrax's ``RecursiveCheckpointAdjoint`` gradient to rounding
     (8e-13 on the gains of the seed tuning scenario; the tests check it against ``diffrax.ForwardMode``). There a
-    gradient with respect to the gains costs 3.2 to 3.9 forward simulations, against 3.9 to 4.7 with
+    gradient with respect to the gains costs 3.0 to 3.4 forward simulations, against 4.0 to 4.9 with
     ``RecursiveCheckpointAdjoint`` (``benchmarks/gradients.py``).
 
     Args:
