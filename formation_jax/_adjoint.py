@@ -77,9 +77,9 @@ def _tableau(solver):
     return a[:last, :last], b[:last], c[:last]
 
 
-def _step_transpose(f, tab, t, z, h, dz, theta, zbar, with_h: bool):
-    """$(\\bar y_k, \\bar\\theta, \\bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \\theta, h)$ for the cotangent
-    ``zbar`` of $y_{k+1}$ ($\\bar h$ only when ``with_h``, else 0), given the step's stage increments
+def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool):
+    """$(\\bar y_k, \\bar\\theta + $ ``thbar``$, \\bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \\theta, h)$ for the
+    cotangent ``zbar`` of $y_{k+1}$ ($\\bar h$ only when ``with_h``, else 0), given the step's stage increments
     ``dz`` $= h k_i$ (diffrax's dense output of the forward solve, so no stage is evaluated again to find them).
 
     One ``fori_loop`` over the stages, transposed: one copy of the vector field's VJP in the program. The
@@ -104,30 +104,27 @@ def _step_transpose(f, tab, t, z, h, dz, theta, zbar, with_h: bool):
             ub, th_i = pull(kbar)
         return U.at[i].set(ub), zb + ub, jax.tree.map(jnp.add, thb, th_i), hbar
 
-    th0 = jax.tree.map(jnp.zeros_like, theta)
     U0 = jnp.zeros((s, z.shape[0]), z.dtype)
-    _, zb, thb, hbar = jax.lax.fori_loop(0, s, backward, (U0, zbar, th0, hbar))
+    _, zb, thb, hbar = jax.lax.fori_loop(0, s, backward, (U0, zbar, thbar, hbar))
     return zb, thb, hbar
-
-
-def _solve(vector_field, solver, y0, args, t1, rtol, atol, max_steps, saveat, throw):
-    return diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field), solver, t0=jnp.zeros_like(t1), t1=t1, dt0=None, y0=y0, args=args,
-        saveat=saveat, stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        adjoint=diffrax.RecursiveCheckpointAdjoint(), max_steps=max_steps, throw=throw)
 
 
 @eqx.filter_custom_vjp
 def _final_state(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
     """$y(t_1)$ of ``vector_field`` from $t = 0$; ``vjp_arg = (y0, args, t1)``. ``max_steps = (limit of the
     solve when not differentiated, steps stored when differentiated)``."""
+    from ._simulate import solve_ode
+
     y0, args, t1 = vjp_arg
-    sol = _solve(vector_field, solver, y0, args, t1, rtol, atol, max_steps[0], diffrax.SaveAt(t1=True), throw)
+    sol = solve_ode(vector_field, y0, args, t1=t1, saveat=diffrax.SaveAt(t1=True), rtol=rtol, atol=atol,
+                    max_steps=max_steps[0], solver=solver, throw=throw)
     return jax.tree.map(lambda x: x[-1], sol.ys)
 
 
 @_final_state.def_fwd
 def _final_state_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
+    from ._simulate import solve_ode
+
     y0, args, t1 = vjp_arg
     z0, unravel = ravel_pytree(y0)
 
@@ -135,7 +132,8 @@ def _final_state_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_s
         return ravel_pytree(vector_field(t, unravel(z), a))[0]
 
     cap = min(max_steps)  # never more steps than the solve itself may take
-    sol = _solve(f, solver, z0, args, t1, rtol, atol, cap, diffrax.SaveAt(t1=True, dense=True), False)
+    sol = solve_ode(f, z0, args, t1=t1, saveat=diffrax.SaveAt(t1=True, dense=True), rtol=rtol, atol=atol,
+                    max_steps=cap, solver=solver, throw=False)
     n = sol.stats["num_accepted_steps"]
     ok = sol.result == diffrax.RESULTS.successful
     if throw:
@@ -166,9 +164,10 @@ def _final_state_bwd(residuals, ybar, perturbed, vjp_arg, vector_field, solver, 
     def body(carry):
         k, zb, thb, t1b = carry
         k = k - 1
-        zb, th_k, hb = _step_transpose(f, tab, ts[k], zs[k], ts[k + 1] - ts[k], dzs[k], theta, zb, with_h)
-        t1b = t1b + jnp.where(k == n - 1, hb, 0.0)
-        return k, zb, jax.tree.map(jnp.add, thb, th_k), t1b
+        zb, thb, hb = _step_transpose(f, tab, ts[k], zs[k], ts[k + 1] - ts[k], dzs[k], theta, zb, thb, with_h)
+        if with_h:  # only the last step's h = t1 - t_{n-1} depends on t1
+            t1b = t1b + jnp.where(k == n - 1, hb, 0.0)
+        return k, zb, thb, t1b
 
     _, zb, thb, t1b = jax.lax.while_loop(lambda c: c[0] > 0, body, (n, zbar, theta0, jnp.zeros_like(t1)))
     y0bar = jax.tree.map(lambda g, p: g if p else None, unravel(zb), p_y0)

@@ -25,10 +25,10 @@ def output_times(sc: Scenario):
     return jnp.minimum(ts, sc.simulation.duration_s)
 
 
-def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
-              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
-    """The one diffrax call of the package: ``vector_field`` from 0 to ``t1`` at the scenario's tolerances,
-    saving at ``ts`` (or only at ``t1`` when ``ts`` is None). Defaults as in :func:`simulate`."""
+def solve_ode(vector_field, y0, args, *, t1, saveat, rtol, atol, max_steps, solver=None, adjoint=None,
+              progress_meter=None, throw=True, dt0=None) -> diffrax.Solution:
+    """The one diffrax call of the package: ``vector_field`` from 0 to ``t1`` with a PID step-size controller at
+    ``rtol``/``atol``, saving as ``saveat`` says. Defaults as in :func:`simulate`."""
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         DEFAULT_SOLVER() if solver is None else solver,
@@ -37,13 +37,24 @@ def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjo
         dt0=dt0,
         y0=y0,
         args=args,
-        saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol),
+        saveat=saveat,
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-        max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
+        max_steps=max_steps,
         progress_meter=diffrax.NoProgressMeter() if progress_meter is None else progress_meter,
         throw=throw,
     )
+
+
+def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
+              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
+    """:func:`solve_ode` at the scenario's tolerances and step limit, saving at ``ts`` (or only at ``t1`` when
+    ``ts`` is None)."""
+    return solve_ode(vector_field, y0, args, t1=t1,
+                     saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
+                     rtol=sc.simulation.rtol, atol=sc.simulation.atol,
+                     max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
+                     solver=solver, adjoint=adjoint, progress_meter=progress_meter, throw=throw, dt0=dt0)
 
 
 @eqx.filter_jit
