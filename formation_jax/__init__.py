@@ -22,6 +22,7 @@ from . import _quaternion as quaternion
 from . import _rigid_body as rigid_body
 from . import plots as plots
 from ._adjoint import DiscreteAdjoint as DiscreteAdjoint
+from ._checkpoint import CheckpointMismatch as CheckpointMismatch
 from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController

@@ -17,7 +17,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "integrate them in chunks sharded over every device, and write an .npz with the drawn inputs, final "
             "states, minimum separations and status of every sample and the position-error statistics over time; "
             "print a summary and write two figures (dispersion envelopes, final-position scatter in LVLH). "
-            "The same command gives the same file."
+            "The same command gives the same file. Each finished chunk is kept in a checkpoint folder beside "
+            "--out (FILE.npz.partial) until the file is written: the same command run again after a crash or a "
+            "kill resumes from the finished chunks and writes the same bytes as an uninterrupted run."
         ),
     )
     mc.add_argument("scenario", help="scenario TOML file with a [montecarlo] section")
@@ -25,7 +27,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     mc.add_argument("--samples", type=int, default=None, help="number of samples (default: montecarlo.samples)")
     mc.add_argument("--seed", type=int, default=None, help="random seed (default: montecarlo.seed)")
     mc.add_argument("--chunk", type=int, default=None,
-                    help="samples per compiled batch (default: min(samples, 1024)); bounds memory")
+                    help="samples per device in one compiled batch (default 512, whatever --samples); bounds device "
+                         "memory")
     mc.add_argument("--stepping", choices=("independent", "shared"), default="independent",
                     help="independent: every sample keeps its own adaptive steps (default); shared: one step size "
                          "per group of --group samples, error norm the maximum over them (about 3x faster, equal to "
@@ -34,6 +37,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     help="with --stepping shared: samples per shared step sequence (default 512)")
     mc.add_argument("--max-steps", type=int, default=None,
                     help="solver step limit per sample (default: the scenario's simulation.max_steps)")
+    mc.add_argument("--checkpoint", default=None, metavar="DIR",
+                    help="folder for the finished chunks (default: FILE.npz.partial beside --out); removed once "
+                         "--out is written")
+    mc.add_argument("--no-checkpoint", action="store_true", help="keep finished chunks in memory only")
+    mc.add_argument("--restart", action="store_true",
+                    help="discard a checkpoint of a different campaign (changed scenario or options) and start afresh")
     mc.add_argument("--plots", default=".", metavar="DIR", help="folder for the figures (default: the working folder)")
     mc.add_argument("--no-plots", action="store_true", help="do not write figures")
     mc.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
@@ -53,6 +62,7 @@ def run(args) -> int:
     command's ``CommandError``, which ``formation_jax._cli.main`` prints as one line (exit status 2)."""
     import jax
 
+    from ._checkpoint import CheckpointMismatch, remove_checkpoint
     from ._cli import CommandError
     from ._montecarlo import monte_carlo
     from ._scenario import ScenarioError, load_scenario
@@ -74,16 +84,27 @@ def run(args) -> int:
         raise CommandError(f"--seed must be < 2**63, got {args.seed}")
     if args.group is not None and args.stepping != "shared":
         raise CommandError("--group needs --stepping shared")
+    if args.no_checkpoint and (args.checkpoint is not None or args.restart):
+        raise CommandError("--checkpoint and --restart need checkpoints (drop --no-checkpoint)")
+    checkpoint = None
+    if not args.no_checkpoint and jax.process_count() == 1:
+        checkpoint = args.checkpoint if args.checkpoint is not None else os.path.abspath(args.out) + ".partial"
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
-    result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
-                         progress=not args.no_progress, stepping=args.stepping, group=args.group,
-                         max_steps=args.max_steps)
+    try:
+        result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
+                             progress=not args.no_progress, stepping=args.stepping, group=args.group,
+                             max_steps=args.max_steps, checkpoint=checkpoint, restart=args.restart,
+                             keep_checkpoint=True)
+    except CheckpointMismatch as err:
+        raise CommandError(str(err).replace("restart=True (the command: --restart)", "--restart")) from None
     elapsed = time.perf_counter() - t0
     if jax.process_index() != 0:  # every process holds the whole result; one writes it
         return 0
-    out_dir = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(out_dir, exist_ok=True)
-    result.to_npz(args.out)
+    result.to_npz(args.out)  # atomic: a kill before this line leaves the checkpoint, after it the whole file
+    if checkpoint is not None:
+        remove_checkpoint(checkpoint)
     print(result.summary())
     print()
     print(f"{result.samples} samples in {elapsed:.1f} s on {jax.device_count()} device(s) (compilation included)")

@@ -19,19 +19,37 @@ Two ways for the batch to meet the solver (``stepping``):
   size for the group. The step controller's error norm is the **maximum over the group's samples** of each
   sample's RMS error norm (the norm ``simulate`` uses for one formation), so every sample meets the tolerances;
   samples only take more (smaller) steps than they would alone. Results agree with ``"independent"`` to the
-  integration tolerance, not bit for bit; because the groups are fixed by the sample index, sample k is
-  nevertheless the same, bit for bit, whatever ``samples``, ``chunk`` and the device count (the chunk is rounded
-  up to whole groups per device, and the extra samples of a last, partial group are solved and dropped). A sample
+  integration tolerance, not bit for bit (the groups are fixed by the sample index; the extra samples of a last,
+  partial group are solved and dropped). A sample
   whose follower goes below the Earth's surface is frozen there (its derivatives set to zero), and non-finite
   samples are left out of the error norm, so one bad sample cannot stall its group; it is reported in ``status``,
   and only its group-mates' step sequence (not their accuracy) depends on it. Measured on 2 CPU cores, this is about 3
   times faster than ``"independent"`` (``benchmarks/montecarlo.py``).
+
+Reproducibility. XLA compiles a different program for every batch shape, device count and CPU, and two programs
+need not round identically, so the contract is stated per program:
+
+- **Bit for bit** (by construction, tested): the same call on the same machine and software gives the same
+  result, and sample k is the same whatever ``samples`` and whether the campaign ran at once or was interrupted and
+  resumed from a checkpoint. Every chunk holds ``chunk`` samples *per device* whatever the sample count (a smaller
+  campaign solves one whole chunk and keeps its first samples), so sample k is always solved by the same compiled
+  program at the same position, and its lane of a ``vmap`` (or its group) does not depend on the lanes after the
+  sample count.
+- **To rounding** (tested to 1e-10 relative, measured 1e-15 to 1e-12): other device counts (the per-device
+  program has the same shapes but is another executable), other chunk sizes, a sample re-run alone with
+  ``simulate``, other machines and versions. An adaptive solver can turn a rounding difference into a different
+  accept/reject decision; then the sample differs at the integration tolerance (rtol), never more.
 
 Status codes (``MonteCarloResult.status``, one per sample): 0 = solved; 1 to 13 = diffrax's result code of a solve
 that did not reach the end (``diffrax.RESULTS``: 1 = maximum steps reached, 10 = minimum step size reached, ...);
 :data:`STATUS_NONFINITE` = a non-finite output; :data:`STATUS_BELOW_SURFACE` = a follower below the Earth's
 surface (|r_f| < R_E) at an output time. Every output of a sample with a non-zero status is NaN, so no NaN is
 unmarked; the drawn inputs are kept, so the sample can be re-run.
+
+Memory: device memory holds at most two chunks (one solving, the next queued), whatever the sample count; the
+host holds the campaign's per-sample arrays, :func:`host_bytes_per_sample` bytes per sample: 8 (37 n + T n) + 20
+for n followers and T output times (T n for the position errors kept for the percentiles), 2.6 kB for 2 followers
+and 126 outputs, so 2.6 GB for 1e6 samples; a checkpoint holds the same on disk.
 
 Minimum separation and the Earth-surface check use the saved output grid (``simulation.output_step_s``), not the
 solver's internal steps: a close approach shorter than the output step can be missed; use a finer output step to
@@ -42,7 +60,7 @@ from __future__ import annotations
 
 import math
 import os
-import zipfile
+import sys
 from typing import Any
 
 import diffrax
@@ -53,9 +71,11 @@ import numpy as np
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
+from ._checkpoint import Checkpoint, fingerprint
 from ._constants import R_EARTH
 from ._dispersion import DrawnInputs, MonteCarlo, draw_inputs, sample_key, with_inputs
 from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state
+from ._npz import save_npz
 from ._orbit import orbit_radius
 from ._quaternion import quat_canonical
 from ._scenario import Scenario, _require_x64
@@ -66,7 +86,8 @@ STATUS_NONFINITE = 100
 STATUS_BELOW_SURFACE = 101
 """Status of a sample with a follower below the Earth's surface at an output time."""
 STEPPING = ("independent", "shared")
-DEFAULT_CHUNK = 1024
+DEFAULT_CHUNK = 512
+"""Samples per device in one compiled batch."""
 DEFAULT_GROUP = 512
 """Samples per shared step sequence with ``stepping="shared"``."""
 AXIS = "samples"
@@ -223,17 +244,6 @@ class MonteCarloResult(eqx.Module):
                     vals = [np.mean(x), np.std(x), *np.percentile(x, [5, 50, 95]), np.max(x)]
                 lines.append(f"{j:>8} {label:<26} " + " ".join(f"{v:>11.4g}" for v in vals))
         return "\n".join(lines)
-
-
-def save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
-    """``np.savez`` with fixed zip timestamps, so equal arrays give identical files."""
-    path = os.fspath(path)
-    with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-        for name, value in arrays.items():
-            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.external_attr = 0o644 << 16
-            with zf.open(info, "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -415,39 +425,84 @@ def _statistics(err: np.ndarray, ok: np.ndarray) -> dict[str, np.ndarray]:
     return {"mean": e.mean(axis=0), "std": e.std(axis=0), "p5": p5, "p50": p50, "p95": p95}
 
 
+def _chunk_layout(samples: int, chunk: int | None, stepping: str, group: int | None, n_devices: int):
+    """(samples per device per chunk, group, chunks): fixed by ``chunk``, ``stepping`` and ``group`` alone, so
+    that every sample is solved by the same per-device program at the same position whatever the sample count and
+    the device count (the reproducibility contract, module docstring)."""
+    per_device = DEFAULT_CHUNK if chunk is None else int(chunk)
+    if per_device < 1:
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    if stepping == "shared":
+        group = DEFAULT_GROUP if group is None else int(group)
+        if group < 1:
+            raise ValueError(f"group must be >= 1, got {group}")
+        per_device = -(-per_device // group) * group
+    elif group is not None:
+        raise ValueError('group is for stepping="shared" only')
+    else:
+        group = 0
+    return per_device, group, -(-samples // (per_device * n_devices))
+
+
+def host_bytes_per_sample(result: MonteCarloResult) -> int:
+    """Host memory that one sample of ``result`` costs while :func:`monte_carlo` runs: its per-sample fields plus
+    the position errors over time kept for the percentiles (8 bytes x outputs x followers)."""
+    per = sum(np.asarray(getattr(result, f)).dtype.itemsize * int(np.prod(np.shape(getattr(result, f))[1:]))
+              for f in _PER_SAMPLE)
+    return per + 8 * int(np.prod(result.nominal_position_m.shape[:2]))
+
+
+_PER_SAMPLE = (*_INPUT_NAMES, "final_position_m", "final_velocity_m_s", "final_attitude",
+               "final_angular_velocity_rad_s", "min_separation_m", "status", "num_steps")
+
+
 def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | None = None,
                 chunk: int | None = None, progress: bool = True, stepping: str = "independent",
                 group: int | None = None,
                 solver: diffrax.AbstractSolver | None = None, max_steps: int | None = None,
-                montecarlo: MonteCarlo | None = None, devices: Any = None) -> MonteCarloResult:
+                montecarlo: MonteCarlo | None = None, devices: Any = None,
+                checkpoint: str | os.PathLike | None = None, restart: bool = False,
+                keep_checkpoint: bool = False) -> MonteCarloResult:
     """Run a batch Monte Carlo of ``scenario``'s dispersions (its ``[montecarlo]`` section).
 
-    Sample $k$ draws from ``jax.random.fold_in(jax.random.key(seed), k)`` (:mod:`formation_jax._dispersion`), so it
-    is the same whatever ``samples``, ``chunk`` and the device count. Each sample is integrated like
-    :func:`formation_jax.simulate` with ``throw=False`` (closed loop when the scenario has a controller); a sample
-    that fails gets a non-zero ``status`` and NaN outputs, and the others are unaffected.
+    Sample $k$ draws from ``jax.random.fold_in(jax.random.key(seed), k)`` (:mod:`formation_jax._dispersion`) and is
+    solved at a position fixed by $k$, ``chunk`` and ``group`` alone, so it is the same bit for bit whatever
+    ``samples`` and however often the campaign was interrupted and resumed (module docstring, "Reproducibility").
+    Each sample is integrated like :func:`formation_jax.simulate` with ``throw=False`` (closed loop when the
+    scenario has a controller); a sample that fails gets a non-zero ``status`` and NaN outputs, and the others are
+    unaffected.
 
     Args:
         scenario: the nominal scenario, with a ``[montecarlo]`` section (or pass ``montecarlo``).
         samples, seed: default from ``[montecarlo]``.
-        chunk: samples per compiled batch (default ``min(samples, 1024)``), rounded up to a multiple of the device
-            count; memory grows with it, compile time is paid once per chunk size.
+        chunk: samples **per device** in one compiled batch (default :data:`DEFAULT_CHUNK`, 512, whatever
+            ``samples``: a smaller campaign still solves one whole chunk and keeps its first samples). Device memory
+            holds at most two chunks (one solving, the next queued); one compilation per chunk size.
         progress: show a progress bar over the chunks (tqdm).
         stepping: ``"independent"`` (default) or ``"shared"`` (module docstring).
         group: with ``stepping="shared"``, samples per shared step sequence (default :data:`DEFAULT_GROUP`, 512);
-            the chunk is rounded up to whole groups per device. Sample k's result depends on ``group`` (at the
-            tolerance level), not on ``samples``, ``chunk`` or the device count.
+            the chunk is rounded up to whole groups. Sample k's result depends on ``group`` (at the tolerance
+            level).
         solver: a diffrax solver; default ``diffrax.Tsit5()``.
         max_steps: solver step limit per sample; default ``simulation.max_steps``.
         montecarlo: a :class:`formation_jax.MonteCarlo` overriding ``scenario.montecarlo``.
         devices: the devices to shard over; default ``jax.devices()`` (all devices of all processes).
+        checkpoint: a directory for the finished chunks (created if missing; one process only). Each chunk is
+            written there durably as it finishes, and the same call run again (after a crash, a kill, a
+            preemption) reads the finished chunks back instead of solving them, prints
+            ``resuming: N of M samples already done`` to stderr, and returns exactly what an uninterrupted run
+            returns. A directory holding another campaign's chunks (a changed scenario or option,
+            :mod:`formation_jax._checkpoint`) raises :class:`formation_jax.CheckpointMismatch`.
+        restart: discard whatever ``checkpoint`` holds and start afresh.
+        keep_checkpoint: keep the checkpoint directory after success (default: removed once the result is
+            complete; the command keeps it until its ``.npz`` is written, then removes it).
 
     Returns:
         :class:`MonteCarloResult`.
 
     Raises:
         ValueError: no ``[montecarlo]`` section, ``samples < 1``, ``chunk < 1``, a bad seed, ``stepping`` or
-            ``group``.
+            ``group``; ``checkpoint`` with several processes; a mismatching checkpoint (``CheckpointMismatch``).
         equinox.EquinoxRuntimeError: the nominal scenario itself cannot be integrated.
 
     Example:
@@ -455,7 +510,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         >>> import formation_jax as fj
         >>> sc = fj.scenario_from_dict({"followers": [{}], "simulation": {"duration_s": 600.0},
         ...                             "montecarlo": {"samples": 8, "dispersion": {"position_m": [1.0, 1.0, 1.0]}}})
-        >>> mc = fj.monte_carlo(sc, progress=False)
+        >>> mc = fj.monte_carlo(sc, chunk=8, progress=False)
         >>> mc.final_position_m.shape, int(mc.failures)
         ((8, 1, 3), 0)
     """
@@ -471,23 +526,20 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         raise ValueError(f"seed must be an integer in [0, 2**63), got {seed}")
     if stepping not in STEPPING:
         raise ValueError(f"stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
-    chunk = min(samples, DEFAULT_CHUNK) if chunk is None else int(chunk)
-    if chunk < 1:
-        raise ValueError(f"chunk must be >= 1, got {chunk}")
     devices = jax.devices() if devices is None else list(devices)
-    mesh = Mesh(np.asarray(devices), (AXIS,))
-    per_device = -(-chunk // len(devices))
-    if stepping == "shared":
-        group = DEFAULT_GROUP if group is None else int(group)
-        if group < 1:
-            raise ValueError(f"group must be >= 1, got {group}")
-        per_device = -(-per_device // group) * group
-    elif group is not None:
-        raise ValueError('group is for stepping="shared" only')
-    else:
-        group = 0
+    per_device, group, n_chunks = _chunk_layout(samples, chunk, stepping, group, len(devices))
     chunk = per_device * len(devices)
-    n_chunks = -(-samples // chunk)
+    mesh = Mesh(np.asarray(devices), (AXIS,))
+
+    store = None
+    if checkpoint is not None:
+        if jax.process_count() > 1:
+            raise ValueError("checkpoint is for a single process (with jax.distributed, checkpoint per process "
+                             "is not supported)")
+        options = {"samples": samples, "seed": seed, "chunk_per_device": per_device, "stepping": stepping,
+                   "group": group, "solver": repr(solver), "max_steps": max_steps}
+        store = Checkpoint(checkpoint, *fingerprint((scenario, mc), options, devices), restart=restart)
+    done = {} if store is None else store.done(n_chunks)
 
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)
     nominal_p = nominal.p
@@ -502,30 +554,50 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         return _run_chunk(scenario, dispersion, seed_arr, nominal_p, np.int64(c * chunk), mesh, per_device, stepping,
                           group, solver, max_steps)
 
+    def take(c):
+        return min(chunk, samples - c * chunk)
+
+    already = sum(take(c) for c in done)
+    if done:
+        print(f"resuming: {already} of {samples} samples already done", file=sys.stderr, flush=True)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=samples, desc="monte carlo", unit="sample")
-    parts: list[dict[str, np.ndarray]] = []
-    pending = dispatch(0)
-    for c in range(n_chunks):
+        bar = tqdm(total=samples, initial=already, desc="monte carlo", unit="sample")
+    out: dict[str, np.ndarray] = {}
+
+    def place(c, part):
+        if not out:  # one array per field for the whole campaign, filled chunk by chunk (no joining copy)
+            out.update({k: np.empty((samples,) + v.shape[1:], v.dtype) for k, v in part.items()})
+        for k, v in part.items():
+            out[k][c * chunk:c * chunk + take(c)] = v
+
+    for c, part in done.items():
+        place(c, part)
+    todo = [c for c in range(n_chunks) if c not in done]
+    pending = dispatch(todo[0]) if todo else None
+    for i, c in enumerate(todo):
         # dispatch the next chunk before waiting on this one, so the host work overlaps the solve
-        following = dispatch(c + 1) if c + 1 < n_chunks else None
-        take = min(chunk, samples - c * chunk)
-        parts.append({k: _to_host(v)[:take] for k, v in pending.items()})
+        following = dispatch(todo[i + 1]) if i + 1 < len(todo) else None
+        part = {k: _to_host(v)[:take(c)] for k, v in pending.items()}
         pending = following
+        if store is not None:
+            store.save(c, part)
+        place(c, part)
         if bar is not None:
-            bar.update(take)
+            bar.update(take(c))
     if bar is not None:
         bar.close()
 
-    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     err = out.pop("position_error_m")
     stats = _statistics(err, out["status"] == 0)
     keep_out = math.nan if mc.keep_out_radius_m is None else float(mc.keep_out_radius_m)
-    return MonteCarloResult(
+    result = MonteCarloResult(
         t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p), **out,
         **{f"position_error_{s}_m": stats[s] for s in _STATS},
         seed=seed, keep_out_radius_m=keep_out, stepping=stepping, group=group,
     )
+    if store is not None and not keep_checkpoint:
+        store.remove()
+    return result

@@ -8,6 +8,8 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._atomic import atomic_open
+
 CSV_HEADER = "follower,t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,q0,q1,q2,q3,wx_rad_s,wy_rad_s,wz_rad_s"
 
 
@@ -50,7 +52,7 @@ class Trajectory(eqx.Module):
 def write_csv(path, t, p, v, q, w) -> None:
     """Write arrays t (T,), p, v, w (T, n, 3), q (T, n, 4) as the trajectory CSV."""
     T, n = p.shape[0], p.shape[1]
-    with open(path, "w") as fh:
+    with atomic_open(path, "w") as fh:
         fh.write(CSV_HEADER + "\n")
         for j in range(n):
             block = np.concatenate([t[:, None], p[:, j], v[:, j], q[:, j], w[:, j]], axis=1)

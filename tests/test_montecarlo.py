@@ -1,9 +1,14 @@
 """Batch Monte Carlo: reproducible draws, physically correct samples, failures isolated and marked, several
-devices, the [montecarlo] section's errors and the montecarlo command.
+devices, checkpoints and resume, the [montecarlo] section's errors and the montecarlo command.
 
-One scenario structure (two followers, 600 s, rtol = atol = 1e-8) and one chunk size (8) throughout, so the
-independent-stepping batch compiles once for the module; the dispersion values are array leaves and do not
+One scenario structure (two followers, 600 s, rtol = atol = 1e-8) and one chunk size (8 per device) throughout, so
+the independent-stepping batch compiles once for the module; the dispersion values are array leaves and do not
 recompile.
+
+Bit-for-bit claims are made only where the same compiled program solves the sample (the contract in
+``formation_jax._montecarlo``: the same call, another sample count, a resumed campaign). Everything else (a sample
+re-run alone by ``simulate``, four devices, another machine) is another XLA program, which may round differently;
+those comparisons use :data:`ROUNDING`, far below the integration tolerance (1e-8) that a real defect shows at.
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ from formation_jax._montecarlo import STATUS_BELOW_SURFACE
 from formation_jax._toml_writer import dumps
 
 CHUNK = 8
+ROUNDING = {"rtol": 1e-10, "atol": 1e-12}
+"""Agreement of one sample between two differently compiled programs: rounding (measured 1e-15 to 1.5e-12
+relative) amplified by the adaptive solver, with room; the integration tolerance is 1e-8."""
 DISPERSION = {
     "position_m": [1.0, 1.0, 1.0],
     "velocity_m_s": [1e-3, 1e-3, 1e-3],
@@ -177,12 +185,12 @@ def test_resimulating_a_sample_reproduces_its_final_state(sc, mc10, k):
     member = mc10.member_scenario(sc, k)
     np.testing.assert_array_equal(member.followers.position_m, mc10.initial_position_m[k])
     np.testing.assert_array_equal(member.perturbations.drag_coefficient, mc10.drag_coefficient[k])
-    tr = fj.simulate(member)
-    np.testing.assert_allclose(tr.p[-1], mc10.final_position_m[k], rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(tr.v[-1], mc10.final_velocity_m_s[k], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(tr.q[-1], mc10.final_attitude[k], atol=1e-12)
-    np.testing.assert_allclose(tr.w[-1], mc10.final_angular_velocity_rad_s[k], atol=1e-14)
-    np.testing.assert_allclose(np.min(np.linalg.norm(tr.p, axis=-1), axis=0), mc10.min_separation_m[k], rtol=1e-12)
+    tr = fj.simulate(member)  # another program (one formation, not a vmapped chunk): equal to rounding
+    np.testing.assert_allclose(tr.p[-1], mc10.final_position_m[k], **ROUNDING)
+    np.testing.assert_allclose(tr.v[-1], mc10.final_velocity_m_s[k], **ROUNDING)
+    np.testing.assert_allclose(tr.q[-1], mc10.final_attitude[k], **ROUNDING)
+    np.testing.assert_allclose(tr.w[-1], mc10.final_angular_velocity_rad_s[k], rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(np.min(np.linalg.norm(tr.p, axis=-1), axis=0), mc10.min_separation_m[k], **ROUNDING)
 
 
 def test_statistics_over_samples(sc, mc10):
@@ -212,10 +220,11 @@ def test_a_bad_sample_is_reported_and_the_others_are_unchanged(sc, bad):
     assert np.all(failed[inside])
     assert set(np.unique(mc.status[failed])) <= {1, STATUS_BELOW_SURFACE}
     assert_marked(mc)
-    # every good sample is exactly what it is alone: a run without the bad samples
+    # every good sample is what it is alone, to rounding (another program): a bad neighbour in the vmapped chunk
+    # does not touch it (shared steps would move it by ~1e-8 relative, 100 times ROUNDING)
     for k in np.flatnonzero(~failed):
         tr = fj.simulate(mc.member_scenario(s, int(k)))
-        np.testing.assert_allclose(tr.p[-1], mc.final_position_m[k], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(tr.p[-1], mc.final_position_m[k], **ROUNDING)
     assert "status" in mc.summary()
 
 
@@ -231,9 +240,9 @@ def test_shared_stepping_agrees_to_tolerance(sc, mc10, bad):
     assert sh.failures == 0
     assert np.all(sh.num_steps[:CHUNK] == sh.num_steps[0]) and sh.num_steps[0] >= np.median(mc10.num_steps)  # group
     assert np.all(sh.num_steps[CHUNK:] == sh.num_steps[CHUNK])  # the second group (samples 8, 9 of 16) its own
-    # sample k does not depend on the sample count, the chunk or how many groups a chunk holds (bit for bit)
+    # sample k does not depend on the sample count (bit for bit: the same program, two groups of 4 per chunk)
     sh4 = fj.monte_carlo(sc, samples=3, chunk=CHUNK, progress=False, stepping="shared", group=CHUNK // 2)
-    sh4b = fj.monte_carlo(sc, samples=6, chunk=CHUNK // 2, progress=False, stepping="shared", group=CHUNK // 2)
+    sh4b = fj.monte_carlo(sc, samples=11, chunk=CHUNK, progress=False, stepping="shared", group=CHUNK // 2)
     for name in PER_SAMPLE:
         np.testing.assert_array_equal(getattr(sh4, name), getattr(sh4b, name)[:3])
     assert not np.array_equal(sh4.final_position_m, sh.final_position_m[:3])  # the group does matter (at 1e-8)
@@ -253,7 +262,9 @@ def test_shared_stepping_agrees_to_tolerance(sc, mc10, bad):
 # Several devices
 
 
-def test_four_cpu_devices_give_the_same_results(tmp_path, mc10):
+def test_four_cpu_devices_give_the_same_results_to_rounding(tmp_path, mc10):
+    # the same per-device program shapes (8 samples per device), but another executable: equal to rounding (bit for
+    # bit on the machines measured, which XLA does not promise); the draws are integer arithmetic and one conversion
     out = tmp_path / "four.npz"
     script = textwrap.dedent(f"""
         import copy, json, sys
@@ -272,8 +283,127 @@ def test_four_cpu_devices_give_the_same_results(tmp_path, mc10):
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     four = fj.MonteCarloResult.load(out)
-    for name in PER_SAMPLE:
-        np.testing.assert_array_equal(getattr(four, name), getattr(mc10, name), err_msg=name)
+    np.testing.assert_array_equal(four.status, mc10.status)
+    for name in PER_SAMPLE[:7] + OUTPUTS:
+        np.testing.assert_allclose(getattr(four, name), getattr(mc10, name), err_msg=name, **ROUNDING)
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints and resume
+
+
+class Killed(Exception):
+    """Stands for a process killed after a chunk was written."""
+
+
+def interrupted(monkeypatch, sc, directory, after, **kw):
+    """Run until ``after`` chunks are on disk, then stop as a kill would (no clean-up runs)."""
+    real = fj._checkpoint.Checkpoint.save
+    count = {"n": 0}
+
+    def save(self, c, arrays):
+        real(self, c, arrays)
+        count["n"] += 1
+        if count["n"] == after:
+            raise Killed
+
+    with monkeypatch.context() as m:
+        m.setattr(fj._checkpoint.Checkpoint, "save", save)
+        with pytest.raises(Killed):
+            fj.monte_carlo(sc, chunk=CHUNK, progress=False, checkpoint=directory, **kw)
+
+
+def test_an_interrupted_campaign_resumes_to_the_same_result(sc, mc20, tmp_path, monkeypatch, capsys):
+    ck = tmp_path / "ck"
+    interrupted(monkeypatch, sc, ck, after=2, samples=20)
+    assert sorted(os.listdir(ck)) == ["campaign.json", "chunk-000000.npz", "chunk-000001.npz"]
+    capsys.readouterr()
+    again = fj.monte_carlo(sc, samples=20, chunk=CHUNK, progress=False, checkpoint=ck)
+    assert capsys.readouterr().err.strip() == "resuming: 16 of 20 samples already done"
+    assert not ck.exists()  # nothing partial is left after success
+    for name in mc20.arrays():
+        np.testing.assert_array_equal(getattr(again, name), getattr(mc20, name), err_msg=name)
+    # a finished checkpoint kept on request resumes everything; a corrupt chunk file is solved again
+    kept = fj.monte_carlo(sc, samples=20, chunk=CHUNK, progress=False, checkpoint=ck, keep_checkpoint=True)
+    (ck / "chunk-000001.npz").write_bytes(b"not a zip file")
+    capsys.readouterr()
+    third = fj.monte_carlo(sc, samples=20, chunk=CHUNK, progress=False, checkpoint=ck)
+    assert capsys.readouterr().err.strip() == "resuming: 12 of 20 samples already done"
+    for name in ("final_position_m", "status", "position_error_p95_m"):
+        np.testing.assert_array_equal(getattr(kept, name), getattr(mc20, name))
+        np.testing.assert_array_equal(getattr(third, name), getattr(mc20, name))
+
+
+@pytest.mark.parametrize("change", [{"seed": 4}, {"samples": 24}, {"stepping": "shared", "group": CHUNK},
+                                    {"scenario": True}])
+def test_a_changed_campaign_does_not_resume_silently(sc, mc20, tmp_path, monkeypatch, change):
+    ck = tmp_path / "ck"
+    interrupted(monkeypatch, sc, ck, after=1, samples=20)
+    kw = {"samples": 20, **change}
+    other = sc
+    if kw.pop("scenario", False):  # one number of the scenario changed: another campaign
+        other = eqx.tree_at(lambda s: s.followers.mass_kg, sc, sc.followers.mass_kg * (1.0 + 1e-15))
+    with pytest.raises(fj.CheckpointMismatch, match="different campaign") as info:
+        fj.monte_carlo(other, chunk=CHUNK, progress=False, checkpoint=ck, **kw)
+    assert str(ck) in str(info.value) and "restart=True" in str(info.value) and "\n" not in str(info.value)
+    assert (ck / "chunk-000000.npz").exists()  # refused: nothing was touched
+    if change == {"seed": 4}:
+        fresh = fj.monte_carlo(other, chunk=CHUNK, progress=False, checkpoint=ck, restart=True, **kw)
+        assert not ck.exists()
+        assert not np.array_equal(fresh.initial_position_m, mc20.initial_position_m)
+
+
+def test_a_checkpoint_directory_of_other_files_is_refused(sc, tmp_path):
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    (ck / "notes.txt").write_text("mine")
+    with pytest.raises(fj.CheckpointMismatch, match="holds no campaign.json"):
+        fj.monte_carlo(sc, chunk=CHUNK, progress=False, checkpoint=ck)
+    assert (ck / "notes.txt").read_text() == "mine"
+
+
+def test_host_memory_per_sample(mc10):
+    from formation_jax._montecarlo import host_bytes_per_sample
+
+    n, T = mc10.num_followers, mc10.t.shape[0]
+    per = sum(v[0].nbytes for k, v in mc10.arrays().items() if k in PER_SAMPLE)
+    assert host_bytes_per_sample(mc10) == per + 8 * T * n == 8 * (37 * n + 1) + 4 + 8 + 8 * T * n
+
+
+def test_command_killed_part_way_resumes_to_the_same_bytes(scenario_file, tmp_path, monkeypatch, capsys):
+    """The command killed with SIGKILL while it runs, then run again: it resumes and writes the bytes of an
+    uninterrupted run; neither a truncated file nor a checkpoint is left."""
+    import signal
+    import time
+
+    samples = 1600  # 200 chunks of 8: long enough to be killed part-way
+    argv = ["montecarlo", str(scenario_file), "--chunk", str(CHUNK), "--samples", str(samples), "--no-plots",
+            "--no-progress"]
+    out = tmp_path / "killed.npz"
+    partial = tmp_path / "killed.npz.partial"
+    cmd = [sys.executable, "-m", "formation_jax", *argv, "--out", str(out)]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if partial.exists() and len([f for f in os.listdir(partial) if f.startswith("chunk-")]) >= 3:
+            break
+        time.sleep(0.005)
+    assert proc.poll() is None, "the command ended before it could be killed: raise samples"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    proc.stderr.close()
+    assert not out.exists() and partial.exists()
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    done = int(again.stderr.split("resuming: ")[1].split(" of ")[0])
+    assert f"resuming: {done} of {samples} samples already done" in again.stderr and 3 * CHUNK <= done < samples
+    assert sorted(os.listdir(tmp_path)) == ["killed.npz"]
+    # the uninterrupted run, in this process (the same program)
+    monkeypatch.chdir(tmp_path)
+    assert main(argv + ["--out", "whole.npz", "--no-checkpoint"]) == 0
+    assert (tmp_path / "whole.npz").read_bytes() == out.read_bytes()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -350,6 +480,7 @@ def test_command_writes_a_deterministic_npz_and_figures(scenario_file, tmp_path,
     assert "failures (status != 0): 0" in out and "keep-out violations" in out and "final position error" in out
     assert os.path.exists("figs/montecarlo_dispersion.png") and os.path.exists("figs/montecarlo_final_positions.png")
     assert main(argv + ["--out", "b.npz", "--no-plots"]) == 0
+    assert sorted(os.listdir(".")) == ["a", "b.npz", "figs"]  # no checkpoint, no temporary file left
     with open("a/mc.npz", "rb") as fa, open("b.npz", "rb") as fb:
         assert fa.read() == fb.read()
     with zipfile.ZipFile("b.npz") as zf:  # no timestamps: fixed entry dates

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from .trajectory import _pyplot, _time_axis
+from .trajectory import _pyplot, _time_axis, save_figure
 
 FIG_ENVELOPES = "montecarlo_dispersion.png"
 FIG_SCATTER = "montecarlo_final_positions.png"
@@ -70,7 +70,7 @@ def save_montecarlo_figures(result, directory: str | os.PathLike = ".", title: s
     for make, name in ((plot_dispersion_envelopes, FIG_ENVELOPES), (plot_final_scatter, FIG_SCATTER)):
         fig = make(result, title=title)
         path = os.path.join(os.fspath(directory), name)
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path)
         plt.close(fig)
         paths.append(path)
     return paths

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from .._atomic import atomic_open
 from .._quaternion import quat_to_euler
 
 FIG_TRANSLATION = "relative_position_velocity.png"
@@ -17,6 +18,12 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path: str | os.PathLike) -> None:
+    """``fig.savefig(path)`` as a PNG at 120 dpi, written atomically (:mod:`formation_jax._atomic`)."""
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=120)
 
 
 def _time_axis(t):
@@ -121,7 +128,7 @@ def save_trajectory_figures(traj, directory: str | os.PathLike = ".", title: str
     for make, name in figs:
         fig = make()
         path = os.path.join(os.fspath(directory), name)
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path)
         plt.close(fig)
         paths.append(path)
     return paths
