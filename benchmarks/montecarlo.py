@@ -90,8 +90,10 @@ def child(cfg: dict) -> dict:
     sc = benchmark_scenario(cfg["duration_s"], cfg["rtol"], cfg["output_step_s"])
     S, chunk, stepping = cfg["samples"], cfg["chunk"], cfg["stepping"]
 
+    per_device = -(-chunk // jax.device_count())  # fj.monte_carlo's chunk is per device; the table's is per batch
+
     def run(n):
-        return fj.monte_carlo(sc, samples=n, chunk=chunk, stepping=stepping, progress=False)
+        return fj.monte_carlo(sc, samples=n, chunk=per_device, stepping=stepping, progress=False)
 
     t0 = time.perf_counter()
     run(min(S, chunk))
@@ -104,7 +106,7 @@ def child(cfg: dict) -> dict:
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
     wall = statistics.median(walls)
-    chunk_eff = -(-min(chunk, S) // jax.device_count()) * jax.device_count()
+    chunk_eff = per_device * jax.device_count()
     one_chunk = wall * min(chunk_eff, S) / S
     ok = mc.status == 0
     return {

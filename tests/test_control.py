@@ -229,6 +229,7 @@ def test_tuning_draws_the_monte_carlo_samples():
     assert batch.followers.position_m.shape == (3, 1, 3)
     for k in range(3):
         drawn = draw_inputs(sc, sc.montecarlo.dispersion, sample_key(3, k))
-        np.testing.assert_array_equal(batch.followers.position_m[k], drawn.position_m)
-        np.testing.assert_array_equal(batch.perturbations.drag_coefficient[k], drawn.drag_coefficient)
+        # the same draw by another program (a batch against one call): equal to rounding
+        np.testing.assert_allclose(batch.followers.position_m[k], drawn.position_m, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(batch.perturbations.drag_coefficient[k], drawn.drag_coefficient, rtol=1e-15)
     assert len({float(x) for x in batch.perturbations.drag_coefficient}) == 3

@@ -129,11 +129,12 @@ def test_sample_k_is_the_same_whatever_the_sample_count(mc10, mc20):
 
 
 def test_seed_changes_the_draws(sc, mc10):
-    # the same draw outside the batch (inertia: the same to rounding, XLA may fuse the products differently)
+    # the same draw outside the batch, by another program: the same to rounding (XLA may fuse the products
+    # differently, with or without fused multiply-adds)
     ks = jnp.arange(4000)
     again = jax.tree.map(lambda x: x[4], draws(sc, sc.montecarlo.dispersion, ks, jnp.asarray(mc10.seed)))
-    np.testing.assert_array_equal(again.position_m, mc10.initial_position_m[4])
-    np.testing.assert_array_equal(again.drag_coefficient, mc10.drag_coefficient[4])
+    np.testing.assert_allclose(again.position_m, mc10.initial_position_m[4], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(again.drag_coefficient, mc10.drag_coefficient[4], rtol=1e-15, atol=0)
     np.testing.assert_allclose(again.inertia_kg_m2, mc10.inertia_kg_m2[4], rtol=1e-14, atol=1e-19)
     other = draws(sc, sc.montecarlo.dispersion, ks, jnp.asarray(mc10.seed + 1))
     assert not np.array_equal(other.position_m[4], again.position_m)
