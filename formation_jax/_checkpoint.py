@@ -2,14 +2,16 @@
 
 A checkpoint is a directory holding ``campaign.json`` (the campaign's fingerprint and, for a reader, the options it
 was made from) and one ``chunk-NNNNNN.npz`` per finished chunk: the chunk's per-sample host arrays exactly as
-:func:`formation_jax.monte_carlo` joins them, so a resumed campaign gives the same bytes as an uninterrupted one.
-Every file is written atomically (:mod:`formation_jax._atomic`): a killed run leaves whole chunks or none.
+:func:`formation_jax.monte_carlo` receives them from the devices, so a resumed campaign gives the same bytes as an
+uninterrupted one. Every file is written atomically (:mod:`formation_jax._atomic`): a killed run leaves whole chunks
+or none.
 
 The fingerprint is a SHA-256 over everything that decides a chunk's numbers: the nominal scenario (every leaf's
-dtype, shape and bytes, and the tree structure with its static fields), the Monte Carlo section, the sample count,
-seed, chunk, stepping, group, solver and step limit, the devices (platform, kind, count), ``XLA_FLAGS`` and the
-versions of formation-jax, JAX, jaxlib, diffrax and equinox. Chunks whose fingerprint differs from the campaign's
-are never used: :class:`CheckpointMismatch` is raised unless ``restart`` discards them.
+dtype, shape and bytes, and the tree structure with its static fields), the Monte Carlo section, the seed, chunk,
+stepping, group, solver and step limit, the devices (platform, kind, count), ``XLA_FLAGS`` and the versions of
+formation-jax, JAX, jaxlib, diffrax and equinox. Not the sample count: chunks are stored whole, with the samples
+past the count, so a larger campaign resumes from a smaller one's chunks. Chunks whose fingerprint differs from the
+campaign's are never used: :class:`CheckpointMismatch` is raised unless ``restart`` discards them.
 """
 
 from __future__ import annotations
@@ -103,9 +105,10 @@ class Checkpoint:
     def _path(self, c: int) -> str:
         return os.path.join(self.directory, f"chunk-{c:06d}.npz")
 
-    def done(self, n_chunks: int) -> dict[int, dict[str, np.ndarray]]:
-        """The finished chunks ``{index: arrays}`` of a campaign of ``n_chunks`` chunks. A chunk file that cannot
-        be read (it cannot be partial, but a disk can fail) is left out, and that chunk is solved again."""
+    def done(self, n_chunks: int, rows: int) -> dict[int, dict[str, np.ndarray]]:
+        """The finished chunks ``{index: arrays}`` among the first ``n_chunks``, each of ``rows`` samples. A chunk
+        file that cannot be read (it cannot be partial, but a disk can fail) is left out, and that chunk is solved
+        again."""
         out = {}
         for name in sorted(os.listdir(self.directory)):
             m = _CHUNK.match(name)
@@ -113,9 +116,11 @@ class Checkpoint:
                 continue
             try:
                 with np.load(os.path.join(self.directory, name)) as data:
-                    out[int(m.group(1))] = {k: data[k] for k in data.files}
+                    arrays = {k: data[k] for k in data.files}
             except (OSError, ValueError, EOFError):
                 continue
+            if arrays and all(v.shape[:1] == (rows,) for v in arrays.values()):
+                out[int(m.group(1))] = arrays
         return out
 
     def save(self, c: int, arrays: dict[str, np.ndarray]) -> None:

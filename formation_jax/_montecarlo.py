@@ -536,10 +536,12 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         if jax.process_count() > 1:
             raise ValueError("checkpoint is for a single process (with jax.distributed, checkpoint per process "
                              "is not supported)")
-        options = {"samples": samples, "seed": seed, "chunk_per_device": per_device, "stepping": stepping,
+        # not the sample count: a chunk is stored whole (its samples past the count too), so a campaign can
+        # also be extended, resuming from the chunks it shares with a smaller one
+        options = {"seed": seed, "chunk_per_device": per_device, "stepping": stepping,
                    "group": group, "solver": repr(solver), "max_steps": max_steps}
         store = Checkpoint(checkpoint, *fingerprint((scenario, mc), options, devices), restart=restart)
-    done = {} if store is None else store.done(n_chunks)
+    done = {} if store is None else store.done(n_chunks, chunk)
 
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)
     nominal_p = nominal.p
@@ -571,7 +573,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         if not out:  # one array per field for the whole campaign, filled chunk by chunk (no joining copy)
             out.update({k: np.empty((samples,) + v.shape[1:], v.dtype) for k, v in part.items()})
         for k, v in part.items():
-            out[k][c * chunk:c * chunk + take(c)] = v
+            out[k][c * chunk:c * chunk + take(c)] = v[:take(c)]
 
     for c, part in done.items():
         place(c, part)
@@ -580,7 +582,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     for i, c in enumerate(todo):
         # dispatch the next chunk before waiting on this one, so the host work overlaps the solve
         following = dispatch(todo[i + 1]) if i + 1 < len(todo) else None
-        part = {k: _to_host(v)[:take(c)] for k, v in pending.items()}
+        part = {k: _to_host(v) for k, v in pending.items()}
         pending = following
         if store is not None:
             store.save(c, part)

@@ -335,7 +335,7 @@ def test_an_interrupted_campaign_resumes_to_the_same_result(sc, mc20, tmp_path, 
         np.testing.assert_array_equal(getattr(third, name), getattr(mc20, name))
 
 
-@pytest.mark.parametrize("change", [{"seed": 4}, {"samples": 24}, {"stepping": "shared", "group": CHUNK},
+@pytest.mark.parametrize("change", [{"seed": 4}, {"max_steps": 2048}, {"stepping": "shared", "group": CHUNK},
                                     {"scenario": True}])
 def test_a_changed_campaign_does_not_resume_silently(sc, mc20, tmp_path, monkeypatch, change):
     ck = tmp_path / "ck"
@@ -352,6 +352,17 @@ def test_a_changed_campaign_does_not_resume_silently(sc, mc20, tmp_path, monkeyp
         fresh = fj.monte_carlo(other, chunk=CHUNK, progress=False, checkpoint=ck, restart=True, **kw)
         assert not ck.exists()
         assert not np.array_equal(fresh.initial_position_m, mc20.initial_position_m)
+
+
+def test_a_larger_campaign_resumes_from_a_smaller_ones_chunks(sc, mc20, tmp_path, monkeypatch, capsys):
+    # chunks are stored whole (samples past the count too): 20 samples interrupted after chunks 0 and 1, then 24
+    ck = tmp_path / "ck"
+    interrupted(monkeypatch, sc, ck, after=2, samples=20)
+    capsys.readouterr()
+    more = fj.monte_carlo(sc, samples=24, chunk=CHUNK, progress=False, checkpoint=ck)
+    assert capsys.readouterr().err.strip() == "resuming: 16 of 24 samples already done"
+    for name in PER_SAMPLE:
+        np.testing.assert_array_equal(getattr(more, name)[:20], getattr(mc20, name), err_msg=name)
 
 
 def test_a_checkpoint_directory_of_other_files_is_refused(sc, tmp_path):
