@@ -80,6 +80,7 @@ from ._rigid_body import (
 )
 from ._rotation import leader_angular_acceleration_free
 from ._scenario import Scenario
+from ._solve import integrate, output_times
 from ._trajectory import Trajectory
 
 CORIOLIS = {1: coriolis_c1_ss, 2: coriolis_c2_ss, 3: coriolis_c3_ss, 4: coriolis_c4_ss}
@@ -387,7 +388,6 @@ def absolute_initial_state(sc: Scenario, ap: AbsoluteParams) -> AbsoluteState:
 def solve_absolute(sc: Scenario, prm: ModelParams, inputs, **integrate_kwargs) -> Trajectory:
     """Integrate the absolute model (called by :func:`formation_jax.simulate` when ``model = "absolute"``)
     and convert the output to the relative coordinates of :class:`Trajectory`."""
-    from ._simulate import integrate, output_times
 
     ap = AbsoluteParams.from_scenario(sc, prm)
     sol = integrate(sc, absolute_vector_field, absolute_initial_state(sc, ap), (ap, inputs),

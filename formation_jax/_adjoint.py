@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from ._solve import solve_ode
+
 
 class DiscreteAdjoint(eqx.Module):
     """Reverse-mode gradients of a solve by the transposed Runge-Kutta steps of its accepted steps.
@@ -113,8 +115,6 @@ def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool):
 def _final_state(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
     """$y(t_1)$ of ``vector_field`` from $t = 0$; ``vjp_arg = (y0, args, t1)``. ``max_steps = (limit of the
     solve when not differentiated, steps stored when differentiated)``."""
-    from ._simulate import solve_ode
-
     y0, args, t1 = vjp_arg
     sol = solve_ode(vector_field, y0, args, t1=t1, saveat=diffrax.SaveAt(t1=True), rtol=rtol, atol=atol,
                     max_steps=max_steps[0], solver=solver, throw=throw)
@@ -123,8 +123,6 @@ def _final_state(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
 
 @_final_state.def_fwd
 def _final_state_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
-    from ._simulate import solve_ode
-
     y0, args, t1 = vjp_arg
     z0, unravel = ravel_pytree(y0)
 

@@ -15,6 +15,7 @@ from ._adjoint import DiscreteAdjoint, final_state
 from ._control.base import attitude_error
 from ._dynamics import FormationState, ModelParams, initial_state, leader_kinematics, state_derivative
 from ._scenario import Scenario, Tuning, _require_x64
+from ._solve import DEFAULT_SOLVER, integrate
 
 
 class CostWeights(eqx.Module):
@@ -69,8 +70,6 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     Raises:
         ValueError: the scenario has no controller (``[control] kind = "none"`` or no section).
     """
-    from ._simulate import DEFAULT_SOLVER, integrate
-
     _require_x64()
     if scenario.control is None:
         raise ValueError("tracking_cost needs a controller: the scenario has no [control] section (or kind = \"none\")")

@@ -79,7 +79,8 @@ from ._npz import save_npz
 from ._orbit import orbit_radius
 from ._quaternion import quat_canonical
 from ._scenario import Scenario, _require_x64
-from ._simulate import DEFAULT_SOLVER, output_times, simulate
+from ._simulate import simulate
+from ._solve import DEFAULT_SOLVER, output_times
 
 STATUS_NONFINITE = 100
 """Status of a sample whose solve reported success but whose outputs are not all finite."""

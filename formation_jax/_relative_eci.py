@@ -57,6 +57,7 @@ from ._orbit import R_i_l
 from ._perturbations.gravity_gradient import gravity_gradient_torque
 from ._quaternion import quat_canonical, quat_rotate_inverse, quat_T
 from ._scenario import Scenario
+from ._solve import integrate, output_times
 from ._trajectory import Trajectory
 from ._translation import follower_radius
 
@@ -187,7 +188,6 @@ def relative_eci_initial_state(sc: Scenario, ep: ECIParams) -> ECIState:
 
 def solve_relative_eci(sc: Scenario, prm: ModelParams, inputs, **integrate_kwargs) -> Trajectory:
     """Integrate the ECI form (called by :func:`formation_jax.simulate` when ``model = "relative-eci"``)."""
-    from ._simulate import integrate, output_times
 
     ep = ECIParams(model=prm, raan=sc.orbit.raan_rad)
     sol = integrate(sc, relative_eci_vector_field, relative_eci_initial_state(sc, ep), (ep, inputs),

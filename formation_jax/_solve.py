@@ -1,0 +1,52 @@
+"""The one diffrax call of the package and the output grid, shared by every engine, the cost and the adjoint."""
+
+from __future__ import annotations
+
+import diffrax
+import jax.numpy as jnp
+
+from ._scenario import Scenario
+
+DEFAULT_SOLVER = diffrax.Tsit5
+"""Default solver class: Tsitouras' 5(4) Runge-Kutta. Measured on the seed scenario
+(``benchmarks/throughput.py``) it is both faster and more accurate at equal tolerance than Dopri5 and Dopri8
+on the CPU: diffrax's per-step overhead outweighs Dopri8's larger steps, and Dopri8's error estimate is looser."""
+
+
+def output_times(sc: Scenario):
+    """Output grid $0, \\Delta t, \\dots$ with ``num_outputs`` points (last one <= duration)."""
+    n = sc.simulation.num_outputs
+    ts = sc.simulation.output_step_s * jnp.arange(n, dtype=sc.simulation.output_step_s.dtype)
+    return jnp.minimum(ts, sc.simulation.duration_s)
+
+
+def solve_ode(vector_field, y0, args, *, t1, saveat, rtol, atol, max_steps, solver=None, adjoint=None,
+              progress_meter=None, throw=True, dt0=None) -> diffrax.Solution:
+    """The one diffrax call of the package: ``vector_field`` from 0 to ``t1`` with a PID step-size controller at
+    ``rtol``/``atol``, saving as ``saveat`` says. Defaults as in :func:`simulate`."""
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        DEFAULT_SOLVER() if solver is None else solver,
+        t0=jnp.zeros_like(t1),
+        t1=t1,
+        dt0=dt0,
+        y0=y0,
+        args=args,
+        saveat=saveat,
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        max_steps=max_steps,
+        progress_meter=diffrax.NoProgressMeter() if progress_meter is None else progress_meter,
+        throw=throw,
+    )
+
+
+def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
+              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
+    """:func:`solve_ode` at the scenario's tolerances and step limit, saving at ``ts`` (or only at ``t1`` when
+    ``ts`` is None)."""
+    return solve_ode(vector_field, y0, args, t1=t1,
+                     saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
+                     rtol=sc.simulation.rtol, atol=sc.simulation.atol,
+                     max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
+                     solver=solver, adjoint=adjoint, progress_meter=progress_meter, throw=throw, dt0=dt0)
