@@ -61,3 +61,20 @@ def test_scenario_reference_shows_the_schema_defaults():
             row = rows[hooks.anchor(f"{section}.{key}")]
             if default is not None and kind != "table":
                 assert f"`{hooks._toml(default)}`" in row, (section, key, row)
+def test_readme_is_short_and_starts_with_the_two_setup_commands():
+    lines = README.read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 300, f"README.md has {len(lines)} lines (at most 300: the rest belongs in docs/)"
+    head = "\n".join(lines[:60])
+    assert RUN_COMMAND in head
+    assert TEST_COMMAND in head
+    # the test command is exactly what CI runs
+    assert TEST_COMMAND in (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+
+
+def test_readme_links_resolve():
+    text = README.read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text)
+    local = [t for t in targets if "://" not in t]
+    assert local, "the README links into docs/"
+    missing = [t for t in local if not (ROOT / t).exists()]
+    assert not missing, missing
