@@ -19,6 +19,7 @@ from . import _model_eci as model_eci
 from . import _orbit as orbit
 from . import _perturbations as perturbations
 from . import _quaternion as quaternion
+from . import _relative_namespace as relative
 from . import _rigid_body as rigid_body
 from . import plots as plots
 from ._adjoint import DiscreteAdjoint as DiscreteAdjoint
@@ -26,13 +27,16 @@ from ._checkpoint import CheckpointMismatch as CheckpointMismatch
 from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController
+from ._control import attitude_error as attitude_error
 from ._cost import tracking_cost as tracking_cost
 from ._dispersion import Dispersion as Dispersion
 from ._dispersion import MonteCarlo as MonteCarlo
 from ._dynamics import FormationState as FormationState
+from ._dynamics import LeaderKinematics as LeaderKinematics
 from ._dynamics import ModelParams as ModelParams
 from ._dynamics import formation_vector_field as formation_vector_field
 from ._dynamics import initial_state as initial_state
+from ._dynamics import leader_kinematics as leader_kinematics
 from ._model import C_6dof as C_6dof
 from ._model import D_6dof as D_6dof
 from ._model import Lambda as Lambda
@@ -65,3 +69,21 @@ try:
     __version__ = importlib.metadata.version("formation-jax")
 except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source tree without install
     __version__ = "0.0.0"
+
+__all__ = [
+    # workflow
+    "load_scenario", "scenario_from_dict", "simulate", "monte_carlo", "tune", "tracking_cost", "read_csv",
+    # data types and errors
+    "Scenario", "Orbit", "Leader", "Followers", "Perturbations", "Simulation", "Tuning", "MonteCarlo", "Dispersion",
+    "Trajectory", "MonteCarloResult", "ScenarioError", "CheckpointMismatch",
+    # controllers and adjoints: what a controller author needs
+    "AbstractController", "PDController", "PassivityController", "attitude_error", "LeaderKinematics",
+    "leader_kinematics", "DiscreteAdjoint",
+    # the formation vector field (also in fj.relative)
+    "FormationState", "ModelParams", "formation_vector_field", "initial_state",
+    # namespaces
+    "relative", "orbit", "quaternion", "perturbations", "rigid_body", "model_eci", "plots",
+]
+"""The public API: workflow verbs and data types at the top, the seeds' symbols in namespaces
+(``fj.relative.C_t``, ``fj.rigid_body...``). The seed 002 matrices are still reachable at the top level
+(``fj.C_t``, ...) for code written before ``fj.relative``; they are not part of ``__all__``."""

@@ -56,7 +56,7 @@ def test_actuator_limits_hold(kind):
 
     def u(t, p, v, q, w, nu, q_l, w_l):
         y = fj.FormationState(nu=nu, q_l=q_l, w_l=w_l, p=p, v=v, q=q, w=w)
-        from formation_jax._dynamics import leader_kinematics
+        from formation_jax import leader_kinematics
 
         return sc.control(t, y, leader_kinematics(y, prm), prm)
 
@@ -92,12 +92,12 @@ def test_tracking_cost_is_the_time_average():
     J = float(fj.tracking_cost(sc))
     traj = fj.simulate(sc)
     w = sc.tuning
-    from formation_jax._control import attitude_error
+    from formation_jax import attitude_error
 
     e = np.asarray(traj.p[:, 0]) - np.asarray(sc.control.position_m)
     eps = np.asarray(attitude_error(traj.q[:, 0], sc.control.attitude))[:, 1:]
     prm = fj.ModelParams.from_scenario(sc)
-    from formation_jax._dynamics import leader_kinematics
+    from formation_jax import leader_kinematics
 
     def u(t, p, v, q, ww, nu, q_l, w_l):
         y = fj.FormationState(nu=nu, q_l=q_l, w_l=w_l, p=p, v=v, q=q, w=ww)
