@@ -85,6 +85,28 @@ def _simulate(args) -> int:
     traj = simulate(scenario, progress_meter=progress, max_steps=args.max_steps)
     traj.p.block_until_ready()
     elapsed = time.perf_counter() - t0
+    # never write a trajectory that is not finite or has a follower below the Earth's surface
+    import numpy as np
+
+    from ._constants import R_EARTH
+    from ._orbit import orbit_radius
+
+    source = args.scenario if args.scenario is not None else "<built-in seed scenario>"
+    t_s, p = np.asarray(traj.t), np.asarray(traj.p)
+    finite = np.isfinite(t_s) & np.isfinite(np.asarray(traj.nu))
+    finite = finite[:, None] & np.all([np.all(np.isfinite(np.asarray(x)), axis=-1)
+                                       for x in (traj.p, traj.v, traj.q, traj.w)], axis=0)
+    if not finite.all():
+        k, i = np.argwhere(~finite)[0]
+        raise CommandError(f"{source}: the simulation of followers[{i}] is not finite from t = {t_s[k]:g} s "
+                           "(no CSV written)")
+    o = scenario.orbit
+    r_l = np.asarray(orbit_radius(o.semi_major_axis_m * (1.0 - o.eccentricity**2), o.eccentricity, traj.nu))
+    r_f = np.hypot(np.hypot(r_l[:, None] + p[..., 0], p[..., 1]), p[..., 2])  # (T, n); LVLH x is radial
+    if np.any(r_f < R_EARTH):
+        k, i = np.argwhere(r_f < R_EARTH)[0]
+        raise CommandError(f"{source}: followers[{i}] is below the Earth's surface at t = {t_s[k]:g} s "
+                           f"(altitude {(r_f[k, i] - R_EARTH) / 1e3:.3f} km; no CSV written)")
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
     traj.to_csv(args.out)

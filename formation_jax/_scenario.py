@@ -8,8 +8,10 @@ arrays (differentiable, vmappable); counts and mode names are static fields.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import re
 import tomllib
 from importlib import resources
 from typing import Any
@@ -249,6 +251,10 @@ and document the keys like the rest."""
 SEED_SCENARIO = "seed_scenario.toml"
 
 
+INT_MIN, INT_MAX = -(2**63), 2**63 - 1
+"""Integer values in a file must fit in int64 (they become static sizes, seeds and step limits)."""
+
+
 class _Ctx:
     def __init__(self, source: str):
         self.source = source
@@ -257,10 +263,29 @@ class _Ctx:
         return ScenarioError(f"{self.source}: {key}: {msg}")
 
 
+def _show(x: Any, limit: int = 80) -> str:
+    """``repr(x)`` for an error message: one line, at most ``limit`` characters, never raising (Python refuses
+    to print integers of more than 4300 digits, which TOML's hexadecimal integers can reach)."""
+    try:
+        s = repr(x)
+    except ValueError:
+        s = f"<an integer of {x.bit_length()} bits>" if isinstance(x, int) else f"<a {type(x).__name__}>"
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def _key(k: Any) -> str:
+    """A key as the file spells it: bare keys as they are, any other quoted (one line, escapes shown)."""
+    k = str(k)
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
 def _finite_number(ctx: _Ctx, key: str, x: Any) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise ctx.fail(key, f"expected a number, got {x!r}")
-    x = float(x)
+        raise ctx.fail(key, f"expected a number, got {_show(x)}")
+    try:
+        x = float(x)
+    except OverflowError:  # an integer beyond float64's range
+        raise ctx.fail(key, f"too large for a float64 number, got {_show(x)}") from None
     if not math.isfinite(x):
         raise ctx.fail(key, f"must be finite, got {x!r}")
     return x
@@ -268,7 +293,7 @@ def _finite_number(ctx: _Ctx, key: str, x: Any) -> float:
 
 def _vector(ctx: _Ctx, key: str, x: Any, n: int) -> list[float]:
     if not isinstance(x, list):
-        raise ctx.fail(key, f"expected a list of {n} numbers, got {x!r}")
+        raise ctx.fail(key, f"expected a list of {n} numbers, got {_show(x)}")
     if len(x) != n:
         raise ctx.fail(key, f"expected {n} numbers, got {len(x)}")
     return [_finite_number(ctx, f"{key}[{i}]", xi) for i, xi in enumerate(x)]
@@ -279,7 +304,9 @@ def _convert(ctx: _Ctx, key: str, kind: str, x: Any):
         return _finite_number(ctx, key, x)
     if kind == "integer":
         if isinstance(x, bool) or not isinstance(x, int):
-            raise ctx.fail(key, f"expected an integer, got {x!r}")
+            raise ctx.fail(key, f"expected an integer, got {_show(x)}")
+        if not INT_MIN <= x <= INT_MAX:
+            raise ctx.fail(key, f"integer out of the int64 range [-2**63, 2**63), got {_show(x)}")
         return x
     if kind == "vector3":
         return _vector(ctx, key, x, 3)
@@ -289,19 +316,19 @@ def _convert(ctx: _Ctx, key: str, kind: str, x: Any):
         return _vector(ctx, key, x, 6)
     if kind == "matrix3":
         if not isinstance(x, list) or len(x) != 3:
-            raise ctx.fail(key, f"expected a 3 x 3 matrix (3 rows of 3 numbers), got {x!r}")
+            raise ctx.fail(key, f"expected a 3 x 3 matrix (3 rows of 3 numbers), got {_show(x)}")
         return [_vector(ctx, f"{key}[{i}]", row, 3) for i, row in enumerate(x)]
     if kind == "bool":
         if not isinstance(x, bool):
-            raise ctx.fail(key, f"expected true or false, got {x!r}")
+            raise ctx.fail(key, f"expected true or false, got {_show(x)}")
         return x
     if kind == "string":
         if not isinstance(x, str):
-            raise ctx.fail(key, f"expected a string, got {x!r}")
+            raise ctx.fail(key, f"expected a string, got {_show(x)}")
         return x
     if kind == "table":
         if not isinstance(x, dict):
-            raise ctx.fail(key, f"expected a table, got {x!r}")
+            raise ctx.fail(key, f"expected a table, got {_show(x)}")
         return x
     raise AssertionError(kind)
 
@@ -309,12 +336,12 @@ def _convert(ctx: _Ctx, key: str, kind: str, x: Any):
 def _read_table(ctx: _Ctx, prefix: str, table: Any, schema_key: str) -> dict[str, Any]:
     """Apply defaults, reject unknown keys, convert and type-check every value."""
     if not isinstance(table, dict):
-        raise ctx.fail(prefix, f"expected a table, got {table!r}")
+        raise ctx.fail(prefix, f"expected a table, got {_show(table)}")
     schema = SCHEMA[schema_key]
     unknown = [k for k in table if k not in schema]
     if unknown:
         raise ctx.fail(
-            f"{prefix}.{unknown[0]}",
+            f"{prefix}.{_key(unknown[0])}",
             f"unknown key (known keys in [{prefix.split('[')[0]}]: {', '.join(schema)})",
         )
     out = {}
@@ -328,25 +355,29 @@ def _read_table(ctx: _Ctx, prefix: str, table: Any, schema_key: str) -> dict[str
 
 def _check_inertia(ctx: _Ctx, key: str, J: list[list[float]]) -> np.ndarray:
     J = np.asarray(J, dtype=np.float64)
-    scale = np.max(np.abs(J))
-    if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(scale, 1e-300)):
-        raise ctx.fail(key, "inertia matrix is not symmetric")
-    eig = np.linalg.eigvalsh(J)
-    if eig[0] <= 0.0:
+    scale = float(np.max(np.abs(J)))
+    with np.errstate(over="ignore", invalid="ignore"):  # entries near 1e308: work with J / scale
+        if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(scale, 1e-300)):
+            raise ctx.fail(key, "inertia matrix is not symmetric")
+        eig_scaled = np.linalg.eigvalsh(J / scale) if scale > 0.0 else np.zeros(3)
+        eig = eig_scaled * scale
+    if eig_scaled[0] <= 0.0:
         raise ctx.fail(key, f"inertia matrix is not positive definite (eigenvalues {eig.tolist()})")
-    j1, j2, j3 = eig
+    j1, j2, j3 = eig_scaled
     if j1 + j2 < j3 * (1.0 - 1e-12):
         raise ctx.fail(
             key,
             "principal moments break the triangle inequality (J1 + J2 >= J3 and permutations): "
             f"{eig.tolist()}",
         )
+    if not (np.all(np.isfinite(eig)) and math.isfinite(1.0 / float(eig[0]))):  # the model uses J and its inverse
+        raise ctx.fail(key, f"principal moments {eig.tolist()} overflow float64 in J or its inverse")
     return J
 
 
 def _check_unit(ctx: _Ctx, key: str, q: list[float]) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
-    norm = float(np.linalg.norm(q))
+    norm = math.hypot(*q)  # no overflow for entries near 1e308
     if abs(norm - 1.0) > 1e-6:
         raise ctx.fail(key, f"attitude quaternion is not unit (norm {norm:.9g}; |norm - 1| > 1e-6)")
     return q / norm
@@ -358,6 +389,18 @@ def _positive(ctx: _Ctx, key: str, x: float, *, strict: bool = True) -> float:
     if not strict and x < 0.0:
         raise ctx.fail(key, f"must be >= 0, got {x!r}")
     return x
+
+
+def _mass(ctx: _Ctx, key: str, m: float) -> float:
+    """A mass: > 0, and 1 / m finite (the dynamics divide by it)."""
+    _positive(ctx, key, m)
+    if not math.isfinite(1.0 / m):
+        raise ctx.fail(key, f"too small: 1 / mass overflows float64, got {m!r}")
+    return m
+
+
+MAX_OUTPUTS = 10_000_000
+"""The most output times a scenario may ask for (``simulation.duration_s / simulation.output_step_s``)."""
 
 
 def num_outputs(duration_s: float, output_step_s: float) -> int:
@@ -377,7 +420,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     known = set(TOP_LEVEL) | set(EXTRA_SECTIONS)
     for k in data:
         if k not in known:
-            raise ctx.fail(k, f"unknown section (known sections: {', '.join(sorted(known))})")
+            raise ctx.fail(_key(k), f"unknown section (known sections: {', '.join(sorted(known))})")
 
     # ---- orbit
     o = _read_table(ctx, "orbit", data.get("orbit", {}), "orbit")
@@ -398,10 +441,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         a = rp / (1.0 - e)
         perigee_key = "orbit.perigee_altitude_km"
     if not rp > R_EARTH:
+        via_e = "" if o["semi_major_axis_km"] is None else f" = a (1 - e) - R_E with orbit.eccentricity = {e!r}"
         raise ctx.fail(
             perigee_key,
-            f"perigee is below the Earth's surface (perigee altitude {(rp - R_EARTH) / 1e3:.3f} km)",
+            f"perigee is below the Earth's surface (perigee altitude {(rp - R_EARTH) / 1e3:.3f} km{via_e})",
         )
+    if not math.isfinite(a * (1.0 + e)):
+        raise ctx.fail(perigee_key, f"too large: the orbit's apogee radius overflows float64 (a = {a:.6g} m)")
     deg = math.pi / 180.0
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     orbit = Orbit(
@@ -417,14 +463,14 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     lt = _read_table(ctx, "leader", data.get("leader", {}), "leader")
     mode = lt["attitude_mode"]
     if mode not in ATTITUDE_MODES:
-        raise ctx.fail("leader.attitude_mode", f"unknown mode {mode!r} (known: {', '.join(ATTITUDE_MODES)})")
+        raise ctx.fail("leader.attitude_mode", f"unknown mode {_show(mode)} (known: {', '.join(ATTITUDE_MODES)})")
     if mode == "lvlh" and any(w != 0.0 for w in lt["angular_velocity_rad_s"]):
         raise ctx.fail(
             "leader.angular_velocity_rad_s",
             'must be zero with attitude_mode = "lvlh" (the leader is held fixed relative to LVLH)',
         )
     leader = Leader(
-        mass_kg=f64(_positive(ctx, "leader.mass_kg", lt["mass_kg"])),
+        mass_kg=f64(_mass(ctx, "leader.mass_kg", lt["mass_kg"])),
         inertia_kg_m2=f64(_check_inertia(ctx, "leader.inertia_kg_m2", lt["inertia_kg_m2"])),
         attitude=f64(_check_unit(ctx, "leader.attitude", lt["attitude"])),
         angular_velocity_rad_s=f64(lt["angular_velocity_rad_s"]),
@@ -433,6 +479,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     )
 
     # ---- followers
+    r_l0 = a * (1.0 - e**2) / (1.0 + e * math.cos(o["true_anomaly_deg"] * deg))  # leader radius at t = 0
     fl = data.get("followers")
     if fl is None or (isinstance(fl, list) and len(fl) == 0):
         raise ctx.fail("followers", "at least one [[followers]] table is required")
@@ -443,12 +490,20 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         pre = f"followers[{i}]"
         f = _read_table(ctx, pre, ft, "followers")
         init = _read_table(ctx, f"{pre}.initial", f["initial"] or {}, "followers.initial")
-        cols["mass_kg"].append(_positive(ctx, f"{pre}.mass_kg", f["mass_kg"]))
+        cols["mass_kg"].append(_mass(ctx, f"{pre}.mass_kg", f["mass_kg"]))
         cols["inertia_kg_m2"].append(_check_inertia(ctx, f"{pre}.inertia_kg_m2", f["inertia_kg_m2"]))
         cols["drag_area_m2"].append(
             _positive(ctx, f"{pre}.drag_area_m2", f["drag_area_m2"], strict=False))
         cols["constant_force_lvlh_N"].append(f["constant_force_lvlh_N"])
         cols["constant_torque_body_Nm"].append(f["constant_torque_body_Nm"])
+        x, y, z = init["position_m"]
+        r_f = math.hypot(r_l0 + x, y, z)  # |r_f| at t = 0: LVLH x is radial from the leader at r_l0
+        if not r_f > R_EARTH:
+            raise ctx.fail(
+                f"{pre}.initial.position_m",
+                f"puts the follower below the Earth's surface at t = 0: |r_f| = {r_f / 1e3:.3f} km < R_E = "
+                f"{R_EARTH / 1e3:.3f} km (the leader is at radius {r_l0 / 1e3:.3f} km, LVLH x points up)",
+            )
         cols["position_m"].append(init["position_m"])
         cols["velocity_m_s"].append(init["velocity_m_s"])
         cols["attitude"].append(_check_unit(ctx, f"{pre}.initial.attitude", init["attitude"]))
@@ -461,7 +516,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     if pt["atmosphere"] not in ATMOSPHERES:
         raise ctx.fail(
             "perturbations.atmosphere",
-            f"unknown atmosphere {pt['atmosphere']!r} (known: {', '.join(ATMOSPHERES)})",
+            f"unknown atmosphere {_show(pt['atmosphere'])} (known: {', '.join(ATMOSPHERES)})",
         )
     perturbations = Perturbations(
         drag_coefficient=f64(
@@ -471,6 +526,14 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         atmosphere=pt["atmosphere"],
         gravity_gradient=pt["gravity_gradient"],
     )
+    for i in range(followers.count):  # the ballistic coefficient C_d A / m of the drag model must be finite
+        cd, area, m = pt["drag_coefficient"], cols["drag_area_m2"][i], cols["mass_kg"][i]
+        if not math.isfinite(cd * area / m):
+            raise ctx.fail(
+                f"followers[{i}].drag_area_m2",
+                f"too large: the ballistic coefficient perturbations.drag_coefficient * followers[{i}].drag_area_m2 "
+                f"/ followers[{i}].mass_kg = {cd!r} * {area!r} / {m!r} overflows float64",
+            )
 
     # ---- simulation
     st = _read_table(ctx, "simulation", data.get("simulation", {}), "simulation")
@@ -481,14 +544,19 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     if st["max_steps"] <= 0:
         raise ctx.fail("simulation.max_steps", f"must be > 0, got {st['max_steps']!r}")
     if st["model"] not in MODELS:
-        raise ctx.fail("simulation.model", f"unknown model {st['model']!r} (known: {', '.join(MODELS)})")
+        raise ctx.fail("simulation.model", f"unknown model {_show(st['model'])} (known: {', '.join(MODELS)})")
     if st["form"] not in FORMS:
         raise ctx.fail("simulation.form", f"must be one of 1, 2, 3, 4, got {st['form']!r}")
     if st["model"] != "absolute" and "form" in data.get("simulation", {}):
         raise ctx.fail("simulation.form", f'only used with model = "absolute" (model is {st["model"]!r})')
+    ratio = T / dt
+    if not ratio < MAX_OUTPUTS:
+        raise ctx.fail(
+            "simulation.output_step_s",
+            f"gives {ratio:.4g} output times over simulation.duration_s = {T!r} (at most {MAX_OUTPUTS}); "
+            "use a larger step",
+        )
     n_out = num_outputs(T, dt)
-    if n_out > 10_000_000:
-        raise ctx.fail("simulation.output_step_s", f"gives {n_out} output times; use a larger step")
     simulation = Simulation(
         duration_s=f64(T), output_step_s=f64(dt), rtol=rtol, atol=atol, num_outputs=n_out,
         max_steps=st["max_steps"], model=st["model"], form=st["form"],
@@ -496,7 +564,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     control = _read_control(ctx, data) if "control" in data else None
     tuning = _read_tuning(ctx, data["tuning"]) if "tuning" in data else None
     if tuning is not None and control is None:
-        raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with kind = "pd" or "passivity"')
+        raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with control.kind = "pd" or '
+                                 '"passivity" (the default kind is "none")')
     extras = {name: parse(ctx, data[name], data) for name, parse in EXTRA_SECTIONS.items() if name in data}
     return Scenario(orbit, leader, followers, perturbations, simulation, control=control, tuning=tuning,
                     **extras)
@@ -510,7 +579,7 @@ def _read_control(ctx: _Ctx, data: dict):
     if kind == "none":
         return None
     if kind not in CONTROLLERS:
-        raise ctx.fail("control.kind", f"unknown controller {kind!r} (known: none, {', '.join(CONTROLLERS)})")
+        raise ctx.fail("control.kind", f"unknown controller {_show(kind)} (known: none, {', '.join(CONTROLLERS)})")
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     gains = {}
     for key in ("kp", "kd"):
@@ -586,5 +655,36 @@ def load_scenario(path: str | os.PathLike | None = None) -> Scenario:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{source}: not valid TOML: {err}") from None
+        raise ScenarioError(f"{source}: not valid TOML: {err}{_toml_error_line(text, str(err))}") from None
+    except RecursionError:  # tomllib recurses into nested arrays and inline tables
+        raise ScenarioError(f"{source}: not valid TOML: arrays or inline tables nested too deeply") from None
+    except ValueError as err:  # tomllib lets Python's int() limit through (integers of more than 4300 digits)
+        raise ScenarioError(f"{source}: not valid TOML: {' '.join(str(err).split())}") from None
     return scenario_from_dict(data, source)
+
+
+def _toml_error_line(text: str, message: str) -> str:
+    """The statement that a ``tomllib`` error points at, so the message shows the key (a key given twice is
+    reported as "Cannot overwrite a value" at the end of its statement, which may be the last line of a
+    multi-line array): ``'; line N in [table]: <text>'``, or ``''`` when the line is unknown."""
+    lines = text.split("\n")  # tomllib counts lines by "\n" alone
+    m = re.search(r"\(at line (\d+), column \d+\)", message)
+    if m:
+        n = int(m.group(1))
+    elif "(at end of document)" in message:
+        n = max((i + 1 for i, line in enumerate(lines) if line.strip()), default=0)
+    else:
+        return ""
+    if not 1 <= n <= len(lines):
+        return ""
+    start = n
+    if message.startswith("Cannot overwrite a value"):  # back up to the line where the statement's key is
+        while start > 1 and not re.match(r"\s*[A-Za-z0-9_\-\"'.]+(\s*\.\s*[A-Za-z0-9_\-\"']+)*\s*=",
+                                          lines[start - 1]):
+            start -= 1
+    header = re.compile(r"\s*\[\[?[A-Za-z0-9_\-\"'. ]+\]\]?\s*(#.*)?$")
+    line = lines[start - 1]
+    table = None if header.match(line) else next((t.split("#")[0].strip() for t in reversed(lines[: start - 1])
+                                                  if header.match(t)), None)
+    where = f" in {table}" if table else ""
+    return f"; line {start}{where}: {_show(line.strip())}"
