@@ -8,6 +8,8 @@ import sys
 import time
 
 from . import _cli_montecarlo
+from ._atomic import atomic_open
+from ._command_error import CommandError
 
 
 def _enable_x64() -> None:
@@ -65,10 +67,6 @@ def _build_parser() -> argparse.ArgumentParser:
     cost.add_argument("scenario", help="scenario TOML file with a [control] section")
     _cli_montecarlo.add_parser(sub)
     return parser
-
-
-class CommandError(Exception):
-    pass
 
 
 def _simulate(args) -> int:
@@ -170,7 +168,7 @@ def _tune(args) -> int:
     data["control"]["kd"] = [float(x) for x in np.asarray(tuned.control.kd)]
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
-    with open(args.out, "w") as fh:
+    with atomic_open(args.out, "w") as fh:
         fh.write(dumps(data, header=f"Tuned by formation-jax tune from {os.path.basename(args.scenario)}: "
                                     f"J {history[0]!r} -> {history[-1]!r}"))
     print(f"wrote tuned scenario: {os.path.abspath(args.out)}")

@@ -63,7 +63,7 @@ def run(args) -> int:
     import jax
 
     from ._checkpoint import CheckpointMismatch, remove_checkpoint
-    from ._cli import CommandError
+    from ._command_error import CommandError
     from ._montecarlo import monte_carlo
     from ._scenario import ScenarioError, load_scenario
 
