@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         if "maximum number of solver steps" in str(err).lower() or "max_steps" in str(err):
             first = ("the solver reached its step limit before the end of the simulation; raise "
                      "simulation.max_steps in the scenario (or --max-steps), or loosen rtol/atol")
-        print(f"formation-jax: error: {first}", file=sys.stderr)
+        source = getattr(args, "scenario", None) or "<built-in seed scenario>"
+        print(f"formation-jax: error: {source}: {first}", file=sys.stderr)
         return 1
     return 0

@@ -120,7 +120,8 @@ def test_bad_configurations(scenario):
     with pytest.raises(ValueError, match="explicit Runge-Kutta.*Kvaerno5"):
         fj.tracking_cost(scenario, solver=diffrax.Kvaerno5())
     # more steps than it can store: an error that names the limit, not a silently truncated gradient
-    with pytest.raises(Exception, match="DiscreteAdjoint: the differentiated solve did not finish within 5 steps"):
+    with pytest.raises(eqx.EquinoxRuntimeError,
+                       match="DiscreteAdjoint: the differentiated solve did not finish within 5 steps"):
         jax.block_until_ready(whole_gradient(scenario, fj.DiscreteAdjoint(max_steps=5)))
     # forward mode needs diffrax.ForwardMode(): JAX refuses a custom-VJP function under jvp
     with pytest.raises(TypeError, match="custom_vjp"):

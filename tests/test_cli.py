@@ -96,4 +96,5 @@ def test_max_steps_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc != 0
     assert "step limit" in err and len(err.strip().splitlines()) == 1
+    assert err.startswith(f"formation-jax: error: {scen}: ")  # names the file, like every other error
     assert not (tmp_path / "x.csv").exists()

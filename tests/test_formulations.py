@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_within_bounds
 from inertial_reference import attitude_angle, propagate
 from jax.flatten_util import ravel_pytree
 from jax.test_util import check_grads
-from test_inertial_truth import assert_within_bounds
 from truth_cases import CASES, case, reference_input
 
 import formation_jax as fj
@@ -148,7 +148,7 @@ def test_trajectory_gradient_through_absolute_form_4():
     (J2, drag, inputs, rtol = atol = 1e-12), against central differences, as tests/test_gradients.py does for the
     relative model; and the functional does not depend on the reference points (they change the arithmetic only)."""
     import equinox as eqx
-    from test_gradients import DATA, axpy, direction, dot, loss_of
+    from helpers import DATA, axpy, direction, dot, loss_of
 
     d = copy.deepcopy(DATA)
     d["simulation"].update(model="absolute", form=4)

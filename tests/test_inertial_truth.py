@@ -10,24 +10,11 @@ position 1e-8 max|p| + 1 mm, velocity 1e-8 max|v| + 1e-6 m/s, attitude angle 1e-
 
 import numpy as np
 import pytest
-from inertial_reference import attitude_angle, propagate
+from helpers import assert_within_bounds
+from inertial_reference import propagate
 from truth_cases import CASES, case, reference_input
 
 import formation_jax as fj
-
-
-def assert_within_bounds(traj, ref, k, label):
-    p, v, q, w = (np.asarray(x)[:, k] for x in (traj.p, traj.v, traj.q, traj.w))
-    norm = lambda x: np.linalg.norm(x, axis=-1)  # noqa: E731
-    dp = np.max(norm(p - ref["p"]))
-    dv = np.max(norm(v - ref["v"]))
-    dq = np.max(attitude_angle(q, ref["q"]))
-    dw = np.max(norm(w - ref["w"]))
-    assert dp <= 1e-8 * np.max(norm(ref["p"])) + 1e-3, (label, "position", dp)
-    assert dv <= 1e-8 * np.max(norm(ref["v"])) + 1e-6, (label, "velocity", dv)
-    assert dq <= 1e-4, (label, "attitude", dq)
-    assert dw <= 1e-5 * np.max(norm(ref["w"])) + 1e-7, (label, "angular velocity", dw)
-    return dp, dv, dq, dw
 
 
 @pytest.mark.parametrize("name,data", CASES, ids=[c[0] for c in CASES])
