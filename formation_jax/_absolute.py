@@ -52,8 +52,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._dynamics import QUATERNION_STABILIZATION, FormationState, LeaderKinematics, ModelParams
-from ._orbit import elements_to_eci, true_anomaly_rate
+from ._dynamics import QUATERNION_STABILIZATION, FormationState, LeaderKinematics, ModelParams, initial_leader_rate
+from ._orbit import elements_to_eci, frame_transport
 from ._perturbations.atmosphere import ATMOSPHERES
 from ._perturbations.drag import drag_acceleration
 from ._perturbations.gravity_gradient import gravity_gradient_torque
@@ -80,7 +80,7 @@ from ._rigid_body import (
 )
 from ._rotation import leader_angular_acceleration_free
 from ._scenario import Scenario
-from ._solve import integrate, output_times
+from ._solve import integrate, output_times, result_code
 from ._trajectory import Trajectory
 
 CORIOLIS = {1: coriolis_c1_ss, 2: coriolis_c2_ss, 3: coriolis_c3_ss, 4: coriolis_c4_ss}
@@ -212,7 +212,7 @@ def _relative(y: AbsoluteState, b: _Bodies, L: _Leader, ap: AbsoluteParams):
     prm = ap.model
     p = (b.d_c[1:] - b.d_c[0]) @ L.R_i_l.T
     dv = (b.u_c[1:] - b.u_c[0]) @ L.R_i_l.T
-    v = dv - L.nu_dot * jnp.stack([-p[:, 1], p[:, 0], jnp.zeros_like(p[:, 0])], axis=-1)
+    v = dv - frame_transport(L.nu_dot, p)
     q_i_lb = y.q[0]
     q_a = quat_multiply(quat_conjugate(q_i_lb)[None, :], y.q[1:])
     w_l_lb = b.R[0].T @ b.w_eci[0]
@@ -360,17 +360,14 @@ def absolute_initial_state(sc: Scenario, ap: AbsoluteParams) -> AbsoluteState:
     o, f = sc.orbit, sc.followers
     r_lc, v_lc = elements_to_eci(o.semi_major_axis_m, o.eccentricity, o.inclination_rad, o.raan_rad,
                                  o.arg_perigee_rad, o.true_anomaly_rad)
-    nu_dot = true_anomaly_rate(o.semi_major_axis_m * (1.0 - o.eccentricity**2), o.eccentricity,
-                               o.true_anomaly_rad)
+    nu_dot, w_l_lb = initial_leader_rate(sc)
     q_i_l = _q_i_l(o.raan_rad, o.inclination_rad, o.arg_perigee_rad + o.true_anomaly_rad)
-    e_h = jnp.array([0.0, 0.0, 1.0], dtype=r_lc.dtype)
     q_i_lb = quat_multiply(q_i_l, sc.leader.attitude)
-    w_l_lb = sc.leader.angular_velocity_rad_s + nu_dot * quat_rotate_inverse(sc.leader.attitude, e_h)
     # centres of mass relative to K (= the leader's centre of mass at t = 0), ECI
     p, v = f.position_m, f.velocity_m_s
     d_c = jnp.concatenate([jnp.zeros((1, 3), p.dtype), quat_rotate(q_i_l[None, :], p)])
     u_c = jnp.concatenate([jnp.zeros((1, 3), p.dtype),
-                           quat_rotate(q_i_l[None, :], v + nu_dot * jnp.cross(e_h[None, :], p))])
+                           quat_rotate(q_i_l[None, :], v + frame_transport(nu_dot, p))])
     q = jnp.concatenate([q_i_lb[None], quat_multiply(q_i_lb[None, :], f.attitude)])
     w_b = jnp.concatenate([w_l_lb[None], f.angular_velocity_rad_s + quat_rotate_inverse(f.attitude, w_l_lb[None, :])])
     R = quat_to_matrix(q)
@@ -398,4 +395,4 @@ def solve_absolute(sc: Scenario, prm: ModelParams, inputs, **integrate_kwargs) -
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l),
         w_l=ys.w_l, q_norm=jnp.linalg.norm(sol.ys.q[:, 1:], axis=-1), stats=sol.stats,
-        result=sol.result._value)
+        result=result_code(sol))

@@ -87,7 +87,8 @@ def _simulate(args) -> int:
     import numpy as np
 
     from ._constants import R_EARTH
-    from ._orbit import orbit_radius
+    from ._orbit import orbit_radius, semi_latus_rectum
+    from ._translation import follower_radius
 
     source = args.scenario if args.scenario is not None else "<built-in seed scenario>"
     t_s, p = np.asarray(traj.t), np.asarray(traj.p)
@@ -99,8 +100,8 @@ def _simulate(args) -> int:
         raise CommandError(f"{source}: the simulation of followers[{i}] is not finite from t = {t_s[k]:g} s "
                            "(no CSV written)")
     o = scenario.orbit
-    r_l = np.asarray(orbit_radius(o.semi_major_axis_m * (1.0 - o.eccentricity**2), o.eccentricity, traj.nu))
-    r_f = np.hypot(np.hypot(r_l[:, None] + p[..., 0], p[..., 1]), p[..., 2])  # (T, n); LVLH x is radial
+    r_l = orbit_radius(semi_latus_rectum(o.semi_major_axis_m, o.eccentricity), o.eccentricity, traj.nu)
+    r_f = np.asarray(follower_radius(r_l[:, None], p))  # (T, n); LVLH x is radial
     if np.any(r_f < R_EARTH):
         k, i = np.argwhere(r_f < R_EARTH)[0]
         raise CommandError(f"{source}: followers[{i}] is below the Earth's surface at t = {t_s[k]:g} s "

@@ -16,7 +16,15 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._constants import MU_EARTH
-from ._orbit import eci_z_in_lvlh, orbit_radius, radius_rate, true_anomaly_accel, true_anomaly_rate
+from ._orbit import (
+    eci_z_in_lvlh,
+    frame_transport,
+    orbit_radius,
+    radius_rate,
+    semi_latus_rectum,
+    true_anomaly_accel,
+    true_anomaly_rate,
+)
 from ._perturbations.atmosphere import ATMOSPHERES
 from ._perturbations.drag import drag_acceleration
 from ._perturbations.gravity_gradient import gravity_gradient_torque
@@ -24,7 +32,7 @@ from ._perturbations.j2 import j2_acceleration
 from ._quaternion import quat_derivative, quat_rotate_inverse
 from ._rotation import leader_angular_acceleration_free, relative_angular_acceleration
 from ._scenario import Scenario
-from ._translation import relative_acceleration
+from ._translation import follower_position, relative_acceleration
 
 QUATERNION_STABILIZATION = 0.01
 r"""Gain k [1/s] of the norm-stabilising term $\tfrac{k}{2}(1 - |q|^2) q$ added to every quaternion
@@ -70,7 +78,7 @@ class ModelParams(eqx.Module):
     def from_scenario(cls, sc: Scenario) -> "ModelParams":
         o, f, pt = sc.orbit, sc.followers, sc.perturbations
         return cls(
-            p_orbit=o.semi_major_axis_m * (1.0 - o.eccentricity**2),
+            p_orbit=semi_latus_rectum(o.semi_major_axis_m, o.eccentricity),
             e=o.eccentricity,
             inc=o.inclination_rad,
             argp=o.arg_perigee_rad,
@@ -139,17 +147,13 @@ def leader_kinematics(y: FormationState, prm: ModelParams) -> LeaderKinematics:
 
 def follower_perturbation_acceleration(p, v, lk: LeaderKinematics, ballistic, prm: ModelParams):
     """$F_d/m_f$ in LVLH components: J2 and drag at the follower (seed 002 Sec. 4, conventions.md)."""
-    r_f = p + jnp.stack([lk.r_l, 0.0 * lk.r_l, 0.0 * lk.r_l])
+    r_f = follower_position(lk.r_l, p)
     a = jnp.zeros_like(p)
     if prm.j2:
         a = a + j2_acceleration(r_f, lk.k_l, prm.mu)
     if prm.drag:
         # inertial velocity in LVLH components: v_l + v + nu_dot e_h x p
-        v_f = jnp.stack([
-            lk.r_l_dot + v[0] - lk.nu_dot * p[1],
-            lk.r_l * lk.nu_dot + v[1] + lk.nu_dot * p[0],
-            v[2],
-        ])
+        v_f = jnp.stack([lk.r_l_dot, lk.r_l * lk.nu_dot, 0.0 * lk.r_l]) + v + frame_transport(lk.nu_dot, p)
         a = a + drag_acceleration(r_f, v_f, lk.k_l, ballistic, ATMOSPHERES[prm.atmosphere])
     return a
 
@@ -165,7 +169,7 @@ def _follower_rhs(p, v, q, w, m_f, J_f, J_f_inv, force, torque, ballistic, q_l,
     wl_dot_fb = quat_rotate_inverse(q, lk.w_l_dot)
     tau = torque + extra_torque
     if prm.gravity_gradient:
-        r_f_l = p + jnp.stack([lk.r_l, 0.0 * lk.r_l, 0.0 * lk.r_l])
+        r_f_l = follower_position(lk.r_l, p)
         r_f_fb = quat_rotate_inverse(q, quat_rotate_inverse(q_l, r_f_l))
         tau = tau + gravity_gradient_torque(r_f_fb, J_f, prm.mu)
     w_dot = relative_angular_acceleration(w, wl_fb, wl_dot_fb, J_f, J_f_inv, tau)
@@ -202,17 +206,21 @@ def state_derivative(y: FormationState, prm: ModelParams, lk: LeaderKinematics, 
         nu=lk.nu_dot, q_l=lk.q_l_dot, w_l=lk.w_l_state_dot, p=p_dot, v=v_dot, q=q_dot, w=w_dot)
 
 
-def initial_state(sc: Scenario) -> FormationState:
-    """Initial ODE state from a scenario: the leader's $\\omega^{lb}_{i,lb} = \\omega^{lb}_{l,lb} +
-    R^{lb}_l\\dot\\nu e_h$."""
+def initial_leader_rate(sc: Scenario):
+    """$(\\dot\\nu(0), \\omega^{lb}_{i,lb}(0))$: the leader's true-anomaly rate and inertial body rate at t = 0,
+    $\\omega^{lb}_{i,lb} = \\omega^{lb}_{l,lb} + R^{lb}_l\\dot\\nu e_h$ (its scenario rate is relative to LVLH)."""
     o = sc.orbit
-    p_orb = o.semi_major_axis_m * (1.0 - o.eccentricity**2)
-    nu0 = o.true_anomaly_rad
-    nu_dot = true_anomaly_rate(p_orb, o.eccentricity, nu0)
+    nu_dot = true_anomaly_rate(semi_latus_rectum(o.semi_major_axis_m, o.eccentricity), o.eccentricity,
+                               o.true_anomaly_rad)
     q_l = sc.leader.attitude
     e_h = jnp.array([0.0, 0.0, 1.0], dtype=q_l.dtype)
-    w_l = sc.leader.angular_velocity_rad_s + nu_dot * quat_rotate_inverse(q_l, e_h)
+    return nu_dot, sc.leader.angular_velocity_rad_s + nu_dot * quat_rotate_inverse(q_l, e_h)
+
+
+def initial_state(sc: Scenario) -> FormationState:
+    """Initial ODE state from a scenario (the leader's rate from :func:`initial_leader_rate`)."""
+    _, w_l = initial_leader_rate(sc)
     f = sc.followers
     return FormationState(
-        nu=nu0, q_l=q_l, w_l=w_l, p=f.position_m, v=f.velocity_m_s, q=f.attitude,
-        w=f.angular_velocity_rad_s)
+        nu=sc.orbit.true_anomaly_rad, q_l=sc.leader.attitude, w_l=w_l, p=f.position_m, v=f.velocity_m_s,
+        q=f.attitude, w=f.angular_velocity_rad_s)

@@ -76,11 +76,12 @@ from ._constants import R_EARTH
 from ._dispersion import DrawnInputs, MonteCarlo, draw_inputs, sample_key, with_inputs
 from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state
 from ._npz import save_npz
-from ._orbit import orbit_radius
+from ._orbit import orbit_radius, semi_latus_rectum
 from ._quaternion import quat_canonical
 from ._scenario import Scenario, _require_x64
 from ._simulate import simulate
-from ._solve import DEFAULT_SOLVER, output_times
+from ._solve import DEFAULT_SOLVER, output_times, result_code
+from ._translation import follower_radius
 
 STATUS_NONFINITE = 100
 """Status of a sample whose solve reported success but whose outputs are not all finite."""
@@ -352,7 +353,7 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
 
     return _Solved(p=per_sample(ys.p), v=per_sample(ys.v), q=per_sample(quat_canonical(ys.q)), w=per_sample(ys.w),
                    nu=jnp.broadcast_to(ys.nu, (S,) + ys.nu.shape),
-                   result=jnp.broadcast_to(sol.result._value, (S,)),
+                   result=jnp.broadcast_to(result_code(sol), (S,)),
                    num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)))
 
 
@@ -362,8 +363,8 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
 
     finite = all_finite(s.p) & all_finite(s.v) & all_finite(s.q) & all_finite(s.w)
     o = scenario.orbit
-    r_l = orbit_radius(o.semi_major_axis_m * (1.0 - o.eccentricity**2), o.eccentricity, s.nu)  # (S, T)
-    r_f = jnp.sqrt((r_l[..., None] + s.p[..., 0]) ** 2 + s.p[..., 1] ** 2 + s.p[..., 2] ** 2)  # (S, T, n)
+    r_l = orbit_radius(semi_latus_rectum(o.semi_major_axis_m, o.eccentricity), o.eccentricity, s.nu)  # (S, T)
+    r_f = follower_radius(r_l[..., None], s.p)  # (S, T, n)
     below = jnp.any(r_f < R_EARTH, axis=(1, 2))
     result = s.result.astype(jnp.int32)
     status = jnp.where(result != 0, result,

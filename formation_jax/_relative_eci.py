@@ -53,13 +53,13 @@ from ._dynamics import (
 )
 from ._model import C_6dof, D_6dof, M_f, n_6dof
 from ._model_eci import C_gamma, D_gamma, J_dagger, J_dagger_dot, n_gamma
-from ._orbit import R_i_l
+from ._orbit import R_i_l, e_h_cross, frame_transport
 from ._perturbations.gravity_gradient import gravity_gradient_torque
 from ._quaternion import quat_canonical, quat_rotate_inverse, quat_T
 from ._scenario import Scenario
-from ._solve import integrate, output_times
+from ._solve import integrate, output_times, result_code
 from ._trajectory import Trajectory
-from ._translation import follower_radius
+from ._translation import follower_position, follower_radius
 
 
 class ECIState(eqx.Module):
@@ -89,7 +89,7 @@ def _R_l_i(y, prm: ModelParams, raan):
 def _x2(R_l_i, nu_dot, p_i, q, p_i_dot, q_dot):
     """$x_2 = J^\\dagger(\\dot\\gamma - b)$ and $p = R_i^l p^i$, $b = [R_l^i(\\dot\\nu e_h\\times p); 0]$."""
     p = R_l_i.T @ p_i
-    wp = nu_dot * jnp.stack([-p[1], p[0], jnp.zeros_like(p[0])])  # nu_dot e_h x p
+    wp = frame_transport(nu_dot, p)
     b = jnp.concatenate([R_l_i @ wp, jnp.zeros_like(q)])
     x2 = J_dagger(R_l_i, q) @ (jnp.concatenate([p_i_dot, q_dot]) - b)
     return p, x2
@@ -125,7 +125,6 @@ def relative_eci_vector_field(t, y: ECIState, args) -> ECIState:
     lk = leader_kinematics(y, prm)
     R = _R_l_i(y, prm, ep.raan)
     w_il_l = jnp.stack([jnp.zeros_like(lk.nu_dot), jnp.zeros_like(lk.nu_dot), lk.nu_dot])
-    e_h = jnp.array([0.0, 0.0, 1.0], dtype=y.p_i.dtype)
     ys = relative_state(y, ep)
     n = y.p_i.shape[0]
     if inputs is None:
@@ -150,13 +149,13 @@ def relative_eci_vector_field(t, y: ECIState, args) -> ECIState:
         F = force + m * follower_perturbation_acceleration(p, v, lk, ballistic, prm)
         tau = torque
         if prm.gravity_gradient:
-            r_f_l = p + jnp.stack([lk.r_l, 0.0 * lk.r_l, 0.0 * lk.r_l])
+            r_f_l = follower_position(lk.r_l, p)
             tau = tau + gravity_gradient_torque(quat_rotate_inverse(q, quat_rotate_inverse(y.q_l, r_f_l)), J,
                                                 prm.mu)
         UW = jnp.concatenate([F, tau])
         # the term dropped by the seed's gamma' = J x2 (module docstring)
-        Jd_b = jnp.concatenate([jnp.cross(lk.nu_dot * e_h, p), jnp.zeros(3, p.dtype)])
-        Jd_b_dot = jnp.concatenate([jnp.cross(e_h, lk.nu_ddot * p + lk.nu_dot * v), jnp.zeros(3, p.dtype)])
+        Jd_b = jnp.concatenate([frame_transport(lk.nu_dot, p), jnp.zeros(3, p.dtype)])
+        Jd_b_dot = jnp.concatenate([e_h_cross(lk.nu_ddot * p + lk.nu_dot * v), jnp.zeros(3, p.dtype)])
         n_b = -Jd.T @ (M @ Jd_b_dot + C @ Jd_b)
         rhs = Jd.T @ UW - C_gamma(Jd, Jd_dot, M, C) @ gamma_dot - D_gamma(Jd, D) @ gamma - n_gamma(Jd, nn) - n_b
         # the null direction [0; q] of M_gamma is fixed by the unit-norm constraint (Baumgarte-stabilised)
@@ -179,9 +178,8 @@ def relative_eci_initial_state(sc: Scenario, ep: ECIParams) -> ECIState:
     prm = ep.model
     lk = leader_kinematics(y0, prm)
     R = _R_l_i(y0, prm, ep.raan)
-    e_h = jnp.array([0.0, 0.0, 1.0], dtype=y0.p.dtype)
     p_i = y0.p @ R.T
-    p_i_dot = (y0.v + lk.nu_dot * jnp.cross(e_h[None, :], y0.p)) @ R.T
+    p_i_dot = (y0.v + frame_transport(lk.nu_dot, y0.p)) @ R.T
     q_dot = jnp.einsum("nij,nj->ni", quat_T(y0.q), y0.w)
     return ECIState(nu=y0.nu, q_l=y0.q_l, w_l=y0.w_l, p_i=p_i, q=y0.q, p_i_dot=p_i_dot, q_dot=q_dot)
 
@@ -198,4 +196,4 @@ def solve_relative_eci(sc: Scenario, prm: ModelParams, inputs, **integrate_kwarg
         w_l = jax.vmap(lambda y: leader_kinematics(y, prm).w_l)(sol.ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=sol.ys.nu, q_l=quat_canonical(sol.ys.q_l),
-        w_l=w_l, q_norm=jnp.linalg.norm(sol.ys.q, axis=-1), stats=sol.stats, result=sol.result._value)
+        w_l=w_l, q_norm=jnp.linalg.norm(sol.ys.q, axis=-1), stats=sol.stats, result=result_code(sol))

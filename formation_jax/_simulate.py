@@ -12,7 +12,7 @@ from ._dynamics import FormationState, ModelParams, formation_vector_field, init
 from ._quaternion import quat_canonical
 from ._relative_eci import solve_relative_eci
 from ._scenario import Scenario, _require_x64
-from ._solve import integrate, output_times
+from ._solve import integrate, output_times, result_code
 from ._trajectory import Trajectory
 
 
@@ -35,7 +35,7 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=ys.nu,
         q_l=quat_canonical(ys.q_l), w_l=w_l,
-        q_norm=jnp.linalg.norm(ys.q, axis=-1), stats=sol.stats, result=sol.result._value,
+        q_norm=jnp.linalg.norm(ys.q, axis=-1), stats=sol.stats, result=result_code(sol),
     )
 
 

@@ -41,6 +41,13 @@ def solve_ode(vector_field, y0, args, *, t1, saveat, rtol, atol, max_steps, solv
     )
 
 
+def result_code(sol: diffrax.Solution):
+    """The solve's ``diffrax.RESULTS`` code as an integer array (0: success), the form ``Trajectory.result`` and
+    Monte Carlo's ``status`` keep. diffrax exposes the code only as the enumeration item's ``_value``: this is
+    the one place that reads it."""
+    return sol.result._value
+
+
 def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
               max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
     """:func:`solve_ode` at the scenario's tolerances and step limit, saving at ``ts`` (or only at ``t1`` when

@@ -50,6 +50,11 @@ def _inv_rl2_minus_rl_over_rf3(r_l, p):
     return dr * (rf2 + r_f * r_l + r_l * r_l) / (r_l * r_l * rf3), r_f
 
 
+def follower_position(r_l: ScalarLike, p: Vec3) -> Vec3:
+    r"""$r_f = r_l e_r + p$ in LVLH components: the follower's position from the Earth's centre."""
+    return p + jnp.stack([r_l, 0.0 * r_l, 0.0 * r_l])
+
+
 def follower_radius(r_l: ScalarLike, p: Vec3) -> Scalar:
     r"""$r_f = |r_l e_r + p|$."""
     return jnp.sqrt((r_l + p[..., 0]) ** 2 + p[..., 1] ** 2 + p[..., 2] ** 2)
