@@ -252,7 +252,7 @@ def solver_steps(sc: fj.Scenario) -> dict:
     """Steps of the solve that J integrates (the formation state plus the running cost)."""
     from formation_jax._cost import cost_vector_field, cost_weights
     from formation_jax._dynamics import ModelParams, initial_state
-    from formation_jax._solve import integrate
+    from formation_jax._integrate import integrate
 
     @jax.jit
     def steps(s):

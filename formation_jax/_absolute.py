@@ -53,6 +53,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._dynamics import QUATERNION_STABILIZATION, FormationState, LeaderKinematics, ModelParams, initial_leader_rate
+from ._integrate import integrate
 from ._orbit import elements_to_eci, frame_transport
 from ._perturbations.atmosphere import ATMOSPHERES
 from ._perturbations.drag import drag_acceleration
@@ -80,7 +81,7 @@ from ._rigid_body import (
 )
 from ._rotation import leader_angular_acceleration_free
 from ._scenario import Scenario
-from ._solve import integrate, output_times, result_code
+from ._solve import output_times, result_code
 from ._trajectory import Trajectory
 
 CORIOLIS = {1: coriolis_c1_ss, 2: coriolis_c2_ss, 3: coriolis_c3_ss, 4: coriolis_c4_ss}

@@ -14,8 +14,9 @@ import jax.numpy as jnp
 from ._adjoint import DiscreteAdjoint, final_state
 from ._control.base import attitude_error
 from ._dynamics import FormationState, ModelParams, initial_state, leader_kinematics, state_derivative
+from ._integrate import integrate
 from ._scenario import Scenario, Tuning, _require_x64
-from ._solve import DEFAULT_SOLVER, integrate
+from ._solve import DEFAULT_SOLVER
 
 
 class CostWeights(eqx.Module):

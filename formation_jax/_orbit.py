@@ -117,12 +117,12 @@ def true_anomaly_accel(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float =
 
 
 def e_h_cross(x: Vec3) -> Vec3:
-    """$e_h \times x = [-x_2, x_1, 0]$ in LVLH components (batched over leading axes of ``x``)."""
+    r"""$e_h \times x = [-x_2, x_1, 0]$ in LVLH components (batched over leading axes of ``x``)."""
     return jnp.stack([-x[..., 1], x[..., 0], jnp.zeros_like(x[..., 0])], axis=-1)
 
 
 def frame_transport(nu_dot: ScalarLike, p: Vec3) -> Vec3:
-    """$\omega_{i,l} \times p = \dot\nu\, e_h \times p$ (LVLH components): the velocity that LVLH's rotation gives
+    r"""$\omega_{i,l} \times p = \dot\nu\, e_h \times p$ (LVLH components): the velocity that LVLH's rotation gives
     a point at ``p``, so that the inertial relative velocity is $v + \dot\nu e_h \times p$ with $v = dp/dt$ seen
     in LVLH (conventions.md). The one home of this term for every engine."""
     return nu_dot * e_h_cross(p)

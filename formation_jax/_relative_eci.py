@@ -51,13 +51,14 @@ from ._dynamics import (
     initial_state,
     leader_kinematics,
 )
+from ._integrate import integrate
 from ._model import C_6dof, D_6dof, M_f, n_6dof
 from ._model_eci import C_gamma, D_gamma, J_dagger, J_dagger_dot, n_gamma
 from ._orbit import R_i_l, e_h_cross, frame_transport
 from ._perturbations.gravity_gradient import gravity_gradient_torque
 from ._quaternion import quat_canonical, quat_rotate_inverse, quat_T
 from ._scenario import Scenario
-from ._solve import integrate, output_times, result_code
+from ._solve import output_times, result_code
 from ._trajectory import Trajectory
 from ._translation import follower_position, follower_radius
 

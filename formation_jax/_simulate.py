@@ -8,11 +8,13 @@ import jax
 import jax.numpy as jnp
 
 from ._absolute import solve_absolute
+from ._adjoint import DiscreteAdjoint
 from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state, leader_kinematics
+from ._integrate import integrate
 from ._quaternion import quat_canonical
 from ._relative_eci import solve_relative_eci
 from ._scenario import Scenario, _require_x64
-from ._solve import integrate, output_times, result_code
+from ._solve import output_times, result_code
 from ._trajectory import Trajectory
 
 
@@ -40,7 +42,7 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
 
 
 def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None,
-             adjoint: diffrax.AbstractAdjoint | None = None,
+             adjoint: diffrax.AbstractAdjoint | DiscreteAdjoint | None = None,
              progress_meter: diffrax.AbstractProgressMeter | None = None,
              max_steps: int | None = None, throw: bool = True, inputs=None,
              dt0: float | None = None) -> Trajectory:
@@ -57,8 +59,11 @@ def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None
     Args:
         scenario: from :func:`formation_jax.load_scenario` (or built directly).
         solver: a diffrax solver; default ``diffrax.Tsit5()``.
-        adjoint: a diffrax adjoint; default ``diffrax.RecursiveCheckpointAdjoint()`` (reverse mode,
-            ``jax.grad``). Pass ``diffrax.ForwardMode()`` for ``jax.jvp`` / ``jax.jacfwd``.
+        adjoint: how reverse mode differentiates the solve: default ``diffrax.RecursiveCheckpointAdjoint()``
+            (``jax.grad``; memory independent of the steps), or :class:`formation_jax.DiscreteAdjoint` (the
+            transposed accepted steps, the outputs' cotangents brought in through the dense interpolation: the
+            same gradient, several times faster to compile). Pass ``diffrax.ForwardMode()`` for ``jax.jvp`` /
+            ``jax.jacfwd``.
         progress_meter: e.g. ``diffrax.TqdmProgressMeter()``; default none.
         max_steps: solver step limit; default ``scenario.simulation.max_steps``.
         throw: if True (default), failing to reach the end (for instance hitting ``max_steps``) raises

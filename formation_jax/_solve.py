@@ -46,14 +46,3 @@ def result_code(sol: diffrax.Solution):
     Monte Carlo's ``status`` keep. diffrax exposes the code only as the enumeration item's ``_value``: this is
     the one place that reads it."""
     return sol.result._value
-
-
-def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
-              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
-    """:func:`solve_ode` at the scenario's tolerances and step limit, saving at ``ts`` (or only at ``t1`` when
-    ``ts`` is None)."""
-    return solve_ode(vector_field, y0, args, t1=t1,
-                     saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
-                     rtol=sc.simulation.rtol, atol=sc.simulation.atol,
-                     max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
-                     solver=solver, adjoint=adjoint, progress_meter=progress_meter, throw=throw, dt0=dt0)

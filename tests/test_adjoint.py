@@ -127,3 +127,69 @@ def test_bad_configurations(scenario):
     with pytest.raises(TypeError, match="custom_vjp"):
         jax.jvp(lambda k: fj.tracking_cost(eqx.tree_at(lambda s: s.control.kp, scenario, k)),
                 (scenario.control.kp,), (scenario.control.kp,))
+
+
+# ----------------------------------------------------------------------------------------------
+# DiscreteAdjoint through simulate: outputs at every output time, cotangents brought in through the dense
+# interpolation of the step that saved each output
+
+TUMBLING = {
+    "orbit": {"perigee_altitude_km": 400.0, "eccentricity": 0.05, "inclination_deg": 51.6, "true_anomaly_deg": 20.0},
+    "leader": {"angular_velocity_rad_s": [0.01, -0.02, 0.015]},
+    "followers": [
+        {"drag_area_m2": 1.5,
+         "initial": {"position_m": [10.0, -50.0, 5.0], "velocity_m_s": [0.01, -0.02, 0.005],
+                     "attitude": [0.9486832980505138, 0.0, 0.31622776601683794, 0.0],
+                     "angular_velocity_rad_s": [0.03, -0.02, 0.04]}},
+        {"mass_kg": 60.0, "inertia_kg_m2": [[0.07, 0.001, 0.0], [0.001, 0.05, 0.0], [0.0, 0.0, 0.04]],
+         "initial": {"position_m": [-20.0, 30.0, 0.0], "angular_velocity_rad_s": [-0.05, 0.01, 0.02]}},
+    ],
+    "perturbations": {"j2": True, "drag": True},
+    # outputs fall inside the solver's steps, and the last one at t1 = 13 x 45 s (so the end of the last step, which
+    # moves with the duration, is differentiated too)
+    "simulation": {"duration_s": 585.0, "output_step_s": 45.0, "rtol": 1e-10, "atol": 1e-10},
+}
+
+
+def trajectory_functional(tr):
+    """Every output of every state, the leader's included (the attitude through R(q), smooth in q)."""
+    R = fj.quaternion.quat_to_matrix(tr.q)
+    return (jnp.sum(tr.p * jnp.array([0.3, -0.2, 0.5])) + 40.0 * jnp.sum(tr.v) + 50.0 * jnp.sum(tr.w)
+            + 0.1 * jnp.sum(R * jnp.arange(9.0).reshape(3, 3)) + jnp.sum(tr.nu) + jnp.sum(tr.w_l))
+
+
+@eqx.filter_jit
+def simulate_gradient(params, static, adjoint):
+    return jax.grad(lambda p: trajectory_functional(fj.simulate(eqx.combine(p, static), adjoint=adjoint)))(params)
+
+
+def test_discrete_adjoint_through_simulate_matches_recursive_checkpointing():
+    sc = fj.scenario_from_dict(TUMBLING, "tumbling.toml")
+    params, static = eqx.partition(sc, eqx.is_inexact_array)
+    # the primal trajectory is the ordinary one (the same solve, to rounding)
+    plain, da = fj.simulate(sc), fj.simulate(sc, adjoint=fj.DiscreteAdjoint())
+    for name in ("p", "v", "q", "w", "nu", "w_l"):
+        np.testing.assert_allclose(getattr(da, name), getattr(plain, name), rtol=1e-12, atol=1e-12, err_msg=name)
+    assert int(da.result) == 0 and int(da.stats["num_steps"]) > 0
+    ref = simulate_gradient(params, static, diffrax.RecursiveCheckpointAdjoint())
+    got = simulate_gradient(params, static, fj.DiscreteAdjoint())
+    scale = max(float(np.max(np.abs(np.asarray(x)))) for x in jax.tree.leaves(ref))
+    checked = 0
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(ref), jax.tree.leaves(got), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        leaf = float(np.max(np.abs(a))) if a.size else 0.0
+        # 1e-8 of each leaf's own gradient; leaves whose gradient is rounding noise (the RAAN: the motion does not
+        # depend on it) against 1e-8 of the largest
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-8 * max(leaf, 1e-6 * scale),
+                                   err_msg=jax.tree_util.keystr(path))
+        checked += leaf > 1e-6 * scale
+    assert checked >= 12  # masses, inertias, initial states, elements, drag, the output step and the duration
+    # the output times and the end of the last step enter too (checked above, 1e-8 of 1e-6 of the largest)
+    assert abs(float(got.simulation.output_step_s)) > 1e-6 * scale
+    assert abs(float(got.simulation.duration_s)) > 1.0
+
+
+def test_discrete_adjoint_through_simulate_refuses_what_it_cannot_do():
+    sc = fj.scenario_from_dict(TUMBLING, "tumbling.toml")
+    with pytest.raises(ValueError, match="explicit Runge-Kutta"):
+        fj.simulate(sc, adjoint=fj.DiscreteAdjoint(), solver=diffrax.Kvaerno5())

@@ -1,0 +1,33 @@
+"""Integrate a scenario's equations at its tolerances: :func:`integrate`, the dispatch every engine calls.
+
+With a diffrax adjoint (the default ``RecursiveCheckpointAdjoint``, ``ForwardMode``, ...) it is the one diffrax
+call (:func:`formation_jax._solve.solve_ode`); with :class:`formation_jax.DiscreteAdjoint` the same solve, made
+differentiable in reverse mode by the transposed Runge-Kutta steps (:mod:`formation_jax._adjoint`).
+"""
+
+from __future__ import annotations
+
+import diffrax
+
+from ._adjoint import DiscreteAdjoint, saved_states
+from ._scenario import Scenario
+from ._solve import solve_ode
+
+
+def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
+              max_steps=None, throw=True, dt0=None) -> diffrax.Solution:
+    """:func:`formation_jax._solve.solve_ode` at the scenario's tolerances and step limit, saving at ``ts`` (or
+    only at ``t1`` when ``ts`` is None); ``adjoint`` a diffrax adjoint or a :class:`DiscreteAdjoint` (then a
+    :class:`formation_jax._adjoint.SavedSolution` with the fields the engines read)."""
+    max_steps = sc.simulation.max_steps if max_steps is None else max_steps
+    if isinstance(adjoint, DiscreteAdjoint):
+        if ts is None:
+            raise ValueError("DiscreteAdjoint with the final state only: use formation_jax._adjoint.final_state")
+        return saved_states(vector_field, solver, y0, args, t1, ts, rtol=sc.simulation.rtol,
+                            atol=sc.simulation.atol, max_steps=max_steps, adjoint=adjoint, throw=throw,
+                            progress_meter=progress_meter, dt0=dt0)
+    return solve_ode(vector_field, y0, args, t1=t1,
+                     saveat=diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(ts=ts),
+                     rtol=sc.simulation.rtol, atol=sc.simulation.atol,
+                     max_steps=max_steps,
+                     solver=solver, adjoint=adjoint, progress_meter=progress_meter, throw=throw, dt0=dt0)
