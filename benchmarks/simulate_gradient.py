@@ -44,19 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "simulate_gradient.json"
-TUMBLING = {
-    "orbit": {"perigee_altitude_km": 400.0, "eccentricity": 0.05, "inclination_deg": 51.6, "true_anomaly_deg": 20.0},
-    "leader": {"angular_velocity_rad_s": [0.01, -0.02, 0.015]},
-    "followers": [
-        {"drag_area_m2": 1.5,
-         "initial": {"position_m": [10.0, -50.0, 5.0], "velocity_m_s": [0.01, -0.02, 0.005],
-                     "attitude": [0.9486832980505138, 0.0, 0.31622776601683794, 0.0],
-                     "angular_velocity_rad_s": [0.03, -0.02, 0.04]}},
-        {"mass_kg": 60.0, "initial": {"position_m": [-20.0, 30.0, 0.0], "angular_velocity_rad_s": [-0.05, 0.01, 0.02]}},
-    ],
-    "perturbations": {"j2": True, "drag": True},
-    "simulation": {"duration_s": 585.0, "output_step_s": 45.0, "rtol": 1e-10, "atol": 1e-10},
-}
+TUMBLING = Path(__file__).resolve().parent.parent / "examples" / "tumbling_pair.toml"
 ADJOINTS = {"RecursiveCheckpointAdjoint": diffrax.RecursiveCheckpointAdjoint(), "DiscreteAdjoint": fj.DiscreteAdjoint()}
 
 
@@ -120,7 +108,7 @@ def main(argv=None) -> int:
     duration = args.duration if args.duration is not None else (1500.0 if args.quick else None)
     if duration is not None:
         seed = eqx.tree_at(lambda s: s.simulation.duration_s, seed, jnp.asarray(duration))
-    cases = [("seed", seed)] + ([] if args.quick else [("tumbling", fj.scenario_from_dict(TUMBLING))])
+    cases = [("seed", seed)] + ([] if args.quick else [("tumbling", fj.load_scenario(TUMBLING))])
     rows = [r for name, sc in cases for r in measure(name, sc, args.repeats)]
     head = (f"{'scenario':<9} {'adjoint':<27} {'steps':>6} {'compile s':>9} {'forward ms':>10} {'gradient ms':>11} "
             f"{'x forward':>9} {'temp MiB':>8} {'max rel diff':>12}")

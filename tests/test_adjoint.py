@@ -133,22 +133,9 @@ def test_bad_configurations(scenario):
 # DiscreteAdjoint through simulate: outputs at every output time, cotangents brought in through the dense
 # interpolation of the step that saved each output
 
-TUMBLING = {
-    "orbit": {"perigee_altitude_km": 400.0, "eccentricity": 0.05, "inclination_deg": 51.6, "true_anomaly_deg": 20.0},
-    "leader": {"angular_velocity_rad_s": [0.01, -0.02, 0.015]},
-    "followers": [
-        {"drag_area_m2": 1.5,
-         "initial": {"position_m": [10.0, -50.0, 5.0], "velocity_m_s": [0.01, -0.02, 0.005],
-                     "attitude": [0.9486832980505138, 0.0, 0.31622776601683794, 0.0],
-                     "angular_velocity_rad_s": [0.03, -0.02, 0.04]}},
-        {"mass_kg": 60.0, "inertia_kg_m2": [[0.07, 0.001, 0.0], [0.001, 0.05, 0.0], [0.0, 0.0, 0.04]],
-         "initial": {"position_m": [-20.0, 30.0, 0.0], "angular_velocity_rad_s": [-0.05, 0.01, 0.02]}},
-    ],
-    "perturbations": {"j2": True, "drag": True},
-    # outputs fall inside the solver's steps, and the last one at t1 = 13 x 45 s (so the end of the last step, which
-    # moves with the duration, is differentiated too)
-    "simulation": {"duration_s": 585.0, "output_step_s": 45.0, "rtol": 1e-10, "atol": 1e-10},
-}
+TUMBLING = os.path.join(os.path.dirname(__file__), "..", "examples", "tumbling_pair.toml")
+"""A tumbling two-follower formation, J2 and drag; outputs fall inside the solver's steps, and the last one at t1 =
+13 x 45 s (so the end of the last step, which moves with the duration, is differentiated too)."""
 
 
 def trajectory_functional(tr):
@@ -164,7 +151,7 @@ def simulate_gradient(params, static, adjoint):
 
 
 def test_discrete_adjoint_through_simulate_matches_recursive_checkpointing():
-    sc = fj.scenario_from_dict(TUMBLING, "tumbling.toml")
+    sc = fj.load_scenario(TUMBLING)
     params, static = eqx.partition(sc, eqx.is_inexact_array)
     # the primal trajectory is the ordinary one (the same solve, to rounding)
     plain, da = fj.simulate(sc), fj.simulate(sc, adjoint=fj.DiscreteAdjoint())
@@ -190,6 +177,6 @@ def test_discrete_adjoint_through_simulate_matches_recursive_checkpointing():
 
 
 def test_discrete_adjoint_through_simulate_refuses_what_it_cannot_do():
-    sc = fj.scenario_from_dict(TUMBLING, "tumbling.toml")
+    sc = fj.load_scenario(TUMBLING)
     with pytest.raises(ValueError, match="explicit Runge-Kutta"):
         fj.simulate(sc, adjoint=fj.DiscreteAdjoint(), solver=diffrax.Kvaerno5())
