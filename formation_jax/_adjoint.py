@@ -125,6 +125,40 @@ def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool, dzbar
     return zb, thb, hbar
 
 
+def _dense_solve(vector_field, y0, args, t1, saveat, solver, rtol, atol, max_steps, throw, progress_meter=None,
+                 dt0=None):
+    """The forward pass of every :class:`DiscreteAdjoint` solve: diffrax's solve of the flattened state, saving as
+    ``saveat`` says (with ``dense=True``: per accepted step its start, state and stage increments), at most
+    ``min(max_steps)`` steps. Returns the solution, the unflattening function and the accepted step count (with
+    ``throw``, an error if the solve did not finish within the steps it can store)."""
+    z0, unravel = ravel_pytree(y0)
+
+    def f(t, z, a):
+        return ravel_pytree(vector_field(t, unravel(z), a))[0]
+
+    cap = min(max_steps)  # never more steps than the solve itself may take
+    sol = solve_ode(f, z0, args, t1=t1, saveat=saveat, rtol=rtol, atol=atol, max_steps=cap, solver=solver,
+                    throw=False, progress_meter=progress_meter, dt0=dt0)
+    n = sol.stats["num_accepted_steps"]
+    if throw:
+        n = eqx.error_if(n, sol.result != diffrax.RESULTS.successful,
+                         f"DiscreteAdjoint: the differentiated solve did not finish within {cap} steps (or failed); "
+                         f"DiscreteAdjoint(max_steps={max_steps[1]}) stores at most that many, the solve may take "
+                         f"{max_steps[0]}: raise the smaller one")
+    return sol, unravel, n
+
+
+def _flat_field(vector_field, unravel, args, p_args):
+    """The vector field on the flattened state as a function of the differentiated part ``theta`` of ``args``
+    (what the backward passes pull cotangents through), and ``theta``."""
+    theta, rest = eqx.partition(args, p_args)
+
+    def f(t, z, th):
+        return ravel_pytree(vector_field(t, unravel(z), eqx.combine(th, rest)))[0]
+
+    return f, theta
+
+
 @eqx.filter_custom_vjp
 def _final_state(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
     """$y(t_1)$ of ``vector_field`` from $t = 0$; ``vjp_arg = (y0, args, t1)``. ``max_steps = (limit of the
@@ -138,20 +172,8 @@ def _final_state(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
 @_final_state.def_fwd
 def _final_state_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw):
     y0, args, t1 = vjp_arg
-    z0, unravel = ravel_pytree(y0)
-
-    def f(t, z, a):
-        return ravel_pytree(vector_field(t, unravel(z), a))[0]
-
-    cap = min(max_steps)  # never more steps than the solve itself may take
-    sol = solve_ode(f, z0, args, t1=t1, saveat=diffrax.SaveAt(t1=True, dense=True), rtol=rtol, atol=atol,
-                    max_steps=cap, solver=solver, throw=False)
-    n = sol.stats["num_accepted_steps"]
-    ok = sol.result == diffrax.RESULTS.successful
-    if throw:
-        n = eqx.error_if(n, ~ok, f"DiscreteAdjoint: the differentiated solve did not finish within "
-                                 f"{cap} steps (or failed); DiscreteAdjoint(max_steps={max_steps[1]}) stores at most "
-                                 f"that many, the solve may take {max_steps[0]}: raise the smaller one")
+    sol, unravel, n = _dense_solve(vector_field, y0, args, t1, diffrax.SaveAt(t1=True, dense=True), solver, rtol,
+                                   atol, max_steps, throw)
     dense = sol.interpolation  # per accepted step k: its start t_k, state y_k and stage increments h k_i
     return unravel(sol.ys[-1]), (dense.ts, dense.infos["y0"], dense.infos["k"], n)
 
@@ -161,14 +183,10 @@ def _final_state_bwd(residuals, ybar, perturbed, vjp_arg, vector_field, solver, 
     ts, zs, dzs, n = residuals
     y0, args, t1 = vjp_arg
     p_y0, p_args, p_t1 = perturbed
-    z0, unravel = ravel_pytree(y0)
+    _, unravel = ravel_pytree(y0)
     ybar = jax.tree.map(lambda g, y: jnp.zeros_like(y) if g is None else g, ybar, y0, is_leaf=lambda x: x is None)
     zbar = ravel_pytree(ybar)[0]
-    theta, rest = eqx.partition(args, p_args)
-
-    def f(t, z, th):
-        return ravel_pytree(vector_field(t, unravel(z), eqx.combine(th, rest)))[0]
-
+    f, theta = _flat_field(vector_field, unravel, args, p_args)
     tab = _tableau(solver)
     with_h = bool(p_t1)
     theta0 = jax.tree.map(jnp.zeros_like, theta)
@@ -227,20 +245,8 @@ def _saved(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw, progress
 @_saved.def_fwd
 def _saved_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw, progress_meter, dt0):
     y0, args, t1, ts = vjp_arg
-    z0, unravel = ravel_pytree(y0)
-
-    def f(t, z, a):
-        return ravel_pytree(vector_field(t, unravel(z), a))[0]
-
-    cap = min(max_steps)
-    sol = solve_ode(f, z0, args, t1=t1, saveat=diffrax.SaveAt(ts=ts, dense=True), rtol=rtol, atol=atol,
-                    max_steps=cap, solver=solver, throw=False, progress_meter=progress_meter, dt0=dt0)
-    n = sol.stats["num_accepted_steps"]
-    if throw:
-        n = eqx.error_if(n, sol.result != diffrax.RESULTS.successful,
-                         f"DiscreteAdjoint: the differentiated solve did not finish within {cap} steps (or failed); "
-                         f"DiscreteAdjoint(max_steps={max_steps[1]}) stores at most that many, the solve may take "
-                         f"{max_steps[0]}: raise the smaller one")
+    sol, unravel, n = _dense_solve(vector_field, y0, args, t1, diffrax.SaveAt(ts=ts, dense=True), solver, rtol,
+                                   atol, max_steps, throw, progress_meter, dt0)
     dense = sol.interpolation
     return (jax.vmap(unravel)(sol.ys), _counts(sol.stats), sol.result), (dense.ts, dense.infos, n)
 
@@ -256,11 +262,7 @@ def _saved_bwd(residuals, cot, perturbed, vjp_arg, vector_field, solver, rtol, a
     ybar = jax.tree.map(lambda g, y: jnp.zeros((T,) + jnp.shape(y), jnp.result_type(y)) if g is None else g,
                         cot[0], y0, is_leaf=lambda x: x is None)
     Zbar = jax.vmap(lambda yb: ravel_pytree(yb)[0])(ybar)  # (T, d)
-    theta, rest = eqx.partition(args, p_args)
-
-    def f(t, z, th):
-        return ravel_pytree(vector_field(t, unravel(z), eqx.combine(th, rest)))[0]
-
+    f, theta = _flat_field(vector_field, unravel, args, p_args)
     tab = _tableau(solver, all_stages=True)
     with_h = bool(p_t1)
     theta0 = jax.tree.map(jnp.zeros_like, theta)

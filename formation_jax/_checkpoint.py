@@ -76,7 +76,6 @@ class Checkpoint:
 
     def __init__(self, directory: str | os.PathLike, digest: str, record: dict[str, Any], *, restart: bool = False):
         self.directory = os.fspath(directory)
-        self.digest = digest
         manifest = os.path.join(self.directory, _MANIFEST)
         if os.path.isdir(self.directory) and os.listdir(self.directory):
             found = self._stored_digest(manifest)

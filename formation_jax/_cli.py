@@ -87,8 +87,7 @@ def _simulate(args) -> int:
     import numpy as np
 
     from ._constants import R_EARTH
-    from ._orbit import orbit_radius, semi_latus_rectum
-    from ._translation import follower_radius
+    from ._translation import follower_radius_on_orbit
 
     source = args.scenario if args.scenario is not None else "<built-in seed scenario>"
     t_s, p = np.asarray(traj.t), np.asarray(traj.p)
@@ -100,8 +99,7 @@ def _simulate(args) -> int:
         raise CommandError(f"{source}: the simulation of followers[{i}] is not finite from t = {t_s[k]:g} s "
                            "(no CSV written)")
     o = scenario.orbit
-    r_l = orbit_radius(semi_latus_rectum(o.semi_major_axis_m, o.eccentricity), o.eccentricity, traj.nu)
-    r_f = np.asarray(follower_radius(r_l[:, None], p))  # (T, n); LVLH x is radial
+    r_f = np.asarray(follower_radius_on_orbit(o.semi_major_axis_m, o.eccentricity, traj.nu, p))  # (T, n)
     if np.any(r_f < R_EARTH):
         k, i = np.argwhere(r_f < R_EARTH)[0]
         raise CommandError(f"{source}: followers[{i}] is below the Earth's surface at t = {t_s[k]:g} s "

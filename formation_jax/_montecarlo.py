@@ -76,12 +76,12 @@ from ._constants import R_EARTH
 from ._dispersion import DrawnInputs, MonteCarlo, draw_inputs, sample_key, with_inputs
 from ._dynamics import FormationState, ModelParams, formation_vector_field, initial_state
 from ._npz import save_npz
-from ._orbit import orbit_radius, semi_latus_rectum
+from ._orbit import orbit_radius
 from ._quaternion import quat_canonical
 from ._scenario import Scenario, _require_x64
 from ._simulate import simulate
 from ._solve import DEFAULT_SOLVER, output_times, result_code
-from ._translation import follower_radius
+from ._translation import follower_radius_on_orbit
 
 STATUS_NONFINITE = 100
 """Status of a sample whose solve reported success but whose outputs are not all finite."""
@@ -363,8 +363,7 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
 
     finite = all_finite(s.p) & all_finite(s.v) & all_finite(s.q) & all_finite(s.w)
     o = scenario.orbit
-    r_l = orbit_radius(semi_latus_rectum(o.semi_major_axis_m, o.eccentricity), o.eccentricity, s.nu)  # (S, T)
-    r_f = follower_radius(r_l[..., None], s.p)  # (S, T, n)
+    r_f = follower_radius_on_orbit(o.semi_major_axis_m, o.eccentricity, s.nu, s.p)  # (S, T, n)
     below = jnp.any(r_f < R_EARTH, axis=(1, 2))
     result = s.result.astype(jnp.int32)
     status = jnp.where(result != 0, result,
@@ -446,16 +445,16 @@ def _chunk_layout(samples: int, chunk: int | None, stepping: str, group: int | N
     return per_device, group, -(-samples // (per_device * n_devices))
 
 
+_PER_SAMPLE = (*_INPUT_NAMES, "final_position_m", "final_velocity_m_s", "final_attitude",
+               "final_angular_velocity_rad_s", "min_separation_m", "status", "num_steps")
+
+
 def host_bytes_per_sample(result: MonteCarloResult) -> int:
     """Host memory that one sample of ``result`` costs while :func:`monte_carlo` runs: its per-sample fields plus
     the position errors over time kept for the percentiles (8 bytes x outputs x followers)."""
     per = sum(np.asarray(getattr(result, f)).dtype.itemsize * int(np.prod(np.shape(getattr(result, f))[1:]))
               for f in _PER_SAMPLE)
     return per + 8 * int(np.prod(result.nominal_position_m.shape[:2]))
-
-
-_PER_SAMPLE = (*_INPUT_NAMES, "final_position_m", "final_velocity_m_s", "final_attitude",
-               "final_angular_velocity_rad_s", "min_separation_m", "status", "num_steps")
 
 
 def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | None = None,

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 
 from ._constants import MU_EARTH
 from ._custom_types import Mat3, Scalar, ScalarLike, Vec3
+from ._orbit import orbit_radius, semi_latus_rectum
 
 
 def C_t(nu_dot: ScalarLike, m_f: ScalarLike) -> Mat3:
@@ -58,6 +59,15 @@ def follower_position(r_l: ScalarLike, p: Vec3) -> Vec3:
 def follower_radius(r_l: ScalarLike, p: Vec3) -> Scalar:
     r"""$r_f = |r_l e_r + p|$."""
     return jnp.sqrt((r_l + p[..., 0]) ** 2 + p[..., 1] ** 2 + p[..., 2] ** 2)
+
+
+def follower_radius_on_orbit(a: ScalarLike, e: ScalarLike, nu, p):
+    r"""$|r_f|$ of followers at relative positions ``p`` (..., n, 3) when the Keplerian leader is at true anomalies
+    ``nu`` (...): $r_l = a(1 - e^2)/(1 + e\cos
+u)$, then :func:`follower_radius`. What the surface checks of
+    ``simulate``'s command and of Monte Carlo read."""
+    r_l = orbit_radius(semi_latus_rectum(a, e), e, nu)
+    return follower_radius(r_l[..., None], p)
 
 
 def n_t(r_l: ScalarLike, p: Vec3, m_f: ScalarLike, mu: float = MU_EARTH) -> Vec3:
