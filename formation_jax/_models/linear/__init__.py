@@ -1,0 +1,1 @@
+"""Linear relative-motion models: Clohessy-Wiltshire and Yamanaka-Ankersen state transition matrices."""
