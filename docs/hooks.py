@@ -49,7 +49,8 @@ SECTION_NOTES = {
     "leader": "The leader spacecraft. Its orbit is Keplerian: no perturbation acts on it.",
     "followers": "One table per follower, at least one; `follower` in the CSV is the 0-based index in the file's "
                  "order.",
-    "followers.initial": "The follower's relative state at t = 0 (`shared/spec/conventions.md`).",
+    "followers.initial": "The follower's relative state at t = 0 (`shared/spec/conventions.md`): `position_m` and "
+                         "`velocity_m_s`, or its relative orbital elements `roe_m`.",
     "perturbations": "Perturbations on the followers only; the leader is Keplerian.",
     "simulation": "Horizon, output grid, tolerances and the equations integrated.",
     "control": "Optional: a controller for the follower inputs (see [Tuning and control](tuning.md)). The "
@@ -96,6 +97,10 @@ DESCRIPTIONS = {
     "followers.initial.position_m": "p = r_f - r_l, LVLH components; the follower must start above the Earth's "
                                     "surface",
     "followers.initial.velocity_m_s": "v = dp/dt seen in LVLH",
+    "followers.initial.roe_m": "instead of `position_m` and `velocity_m_s` (exactly one of the two forms): the "
+                               "relative orbital elements [a da, a dlambda, a dex, a dey, a dix, a diy] in metres, "
+                               "converted exactly to p, v at t = 0 with the leader's osculating frame "
+                               "([Concepts](concepts.md#relative-orbital-elements-roe))",
     "followers.initial.attitude": "q_{lb,fb}: follower body relative to leader body (unit)",
     "followers.initial.angular_velocity_rad_s": "omega^{fb}_{lb,fb}, follower body axes",
     # [perturbations]

@@ -204,6 +204,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     "followers.initial": {
         "position_m": ("vector3", [0.0, -10.0, 0.0]),
         "velocity_m_s": ("vector3", [0.0, 0.0, 0.0]),
+        "roe_m": ("vector6", None),
         "attitude": ("vector4", _Q_ID),
         "angular_velocity_rad_s": ("vector3", [0.0, 0.0, 0.0]),
     },
@@ -521,39 +522,6 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         attitude_mode=mode,
     )
 
-    # ---- followers
-    r_l0 = a * (1.0 - e**2) / (1.0 + e * math.cos(o["true_anomaly_deg"] * deg))  # leader radius at t = 0
-    fl = data.get("followers")
-    if fl is None or (isinstance(fl, list) and len(fl) == 0):
-        raise ctx.fail("followers", "at least one [[followers]] table is required")
-    if not isinstance(fl, list):
-        raise ctx.fail("followers", "expected an array of tables ([[followers]])")
-    cols: dict[str, list] = {k: [] for k in Followers.__dataclass_fields__}
-    for i, ft in enumerate(fl):
-        pre = f"followers[{i}]"
-        f = _read_table(ctx, pre, ft, "followers")
-        init = _read_table(ctx, f"{pre}.initial", f["initial"] or {}, "followers.initial")
-        cols["mass_kg"].append(_mass(ctx, f"{pre}.mass_kg", f["mass_kg"]))
-        cols["inertia_kg_m2"].append(_check_inertia(ctx, f"{pre}.inertia_kg_m2", f["inertia_kg_m2"]))
-        cols["drag_area_m2"].append(
-            _positive(ctx, f"{pre}.drag_area_m2", f["drag_area_m2"], strict=False))
-        cols["constant_force_lvlh_N"].append(f["constant_force_lvlh_N"])
-        cols["constant_torque_body_Nm"].append(f["constant_torque_body_Nm"])
-        x, y, z = init["position_m"]
-        r_f = math.hypot(r_l0 + x, y, z)  # |r_f| at t = 0: LVLH x is radial from the leader at r_l0
-        if not r_f > R_EARTH:
-            raise ctx.fail(
-                f"{pre}.initial.position_m",
-                f"puts the follower below the Earth's surface at t = 0: |r_f| = {r_f / 1e3:.3f} km < R_E = "
-                f"{R_EARTH / 1e3:.3f} km (the leader is at radius {r_l0 / 1e3:.3f} km, LVLH x points up)",
-            )
-        cols["position_m"].append(init["position_m"])
-        cols["velocity_m_s"].append(init["velocity_m_s"])
-        cols["attitude"].append(_check_unit(ctx, f"{pre}.initial.attitude", init["attitude"]))
-        cols["angular_velocity_rad_s"].append(init["angular_velocity_rad_s"])
-        cols["reference_point_body_m"].append(f["reference_point_body_m"])
-    followers = Followers(**{k: f64(np.asarray(v, dtype=np.float64)) for k, v in cols.items()})
-
     # ---- perturbations
     pt = _read_table(ctx, "perturbations", data.get("perturbations", {}), "perturbations")
     if pt["atmosphere"] not in ATMOSPHERES:
@@ -575,6 +543,50 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         raise ctx.fail("leader.drag_area_m2", f"too large: the leader's ballistic coefficient "
                        f"perturbations.drag_coefficient * leader.drag_area_m2 / leader.mass_kg = {cd!r} * {area!r} / "
                        f"{m!r} overflows float64")
+
+    # ---- followers
+    r_l0 = a * (1.0 - e**2) / (1.0 + e * math.cos(o["true_anomaly_deg"] * deg))  # leader radius at t = 0
+    fl = data.get("followers")
+    if fl is None or (isinstance(fl, list) and len(fl) == 0):
+        raise ctx.fail("followers", "at least one [[followers]] table is required")
+    if not isinstance(fl, list):
+        raise ctx.fail("followers", "expected an array of tables ([[followers]])")
+    cols: dict[str, list] = {k: [] for k in Followers.__dataclass_fields__}
+    for i, ft in enumerate(fl):
+        pre = f"followers[{i}]"
+        f = _read_table(ctx, pre, ft, "followers")
+        raw_init = f["initial"] or {}
+        init = _read_table(ctx, f"{pre}.initial", raw_init, "followers.initial")
+        cols["mass_kg"].append(_mass(ctx, f"{pre}.mass_kg", f["mass_kg"]))
+        cols["inertia_kg_m2"].append(_check_inertia(ctx, f"{pre}.inertia_kg_m2", f["inertia_kg_m2"]))
+        cols["drag_area_m2"].append(
+            _positive(ctx, f"{pre}.drag_area_m2", f["drag_area_m2"], strict=False))
+        cols["constant_force_lvlh_N"].append(f["constant_force_lvlh_N"])
+        cols["constant_torque_body_Nm"].append(f["constant_torque_body_Nm"])
+        position_key = f"{pre}.initial.position_m"
+        if init["roe_m"] is not None:  # the alternative form: ROE -> relative state at t = 0
+            position_key = f"{pre}.initial.roe_m"
+            given = [k for k in ("position_m", "velocity_m_s") if k in raw_init]
+            if given:
+                raise ctx.fail(position_key, f"give either roe_m or position_m and velocity_m_s, not both "
+                                             f"({pre}.initial.{given[0]} is given too)")
+            init["position_m"], init["velocity_m_s"] = _relative_state_from_roe_m(
+                ctx, position_key, init["roe_m"], orbit, leader, perturbations)
+        x, y, z = init["position_m"]
+        r_f = math.hypot(r_l0 + x, y, z)  # |r_f| at t = 0: LVLH x is radial from the leader at r_l0
+        if not r_f > R_EARTH:
+            raise ctx.fail(
+                position_key,
+                f"puts the follower below the Earth's surface at t = 0: |r_f| = {r_f / 1e3:.3f} km < R_E = "
+                f"{R_EARTH / 1e3:.3f} km (the leader is at radius {r_l0 / 1e3:.3f} km, LVLH x points up)",
+            )
+        cols["position_m"].append(init["position_m"])
+        cols["velocity_m_s"].append(init["velocity_m_s"])
+        cols["attitude"].append(_check_unit(ctx, f"{pre}.initial.attitude", init["attitude"]))
+        cols["angular_velocity_rad_s"].append(init["angular_velocity_rad_s"])
+        cols["reference_point_body_m"].append(f["reference_point_body_m"])
+    followers = Followers(**{k: f64(np.asarray(v, dtype=np.float64)) for k, v in cols.items()})
+
     for i in range(followers.count):  # the ballistic coefficient C_d A / m of the drag model must be finite
         cd, area, m = pt["drag_coefficient"], cols["drag_area_m2"][i], cols["mass_kg"][i]
         if not math.isfinite(cd * area / m):
@@ -618,6 +630,33 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     extras = {name: parse(ctx, data[name], data) for name, parse in EXTRA_SECTIONS.items() if name in data}
     return Scenario(orbit, leader, followers, perturbations, simulation, control=control, tuning=tuning,
                     **extras)
+
+
+def _relative_state_from_roe_m(ctx: _Ctx, key: str, roe_m: list[float], orbit: Orbit, leader: Leader,
+                               perturbations: Perturbations) -> tuple[list[float], list[float]]:
+    """``followers.initial.roe_m`` as the relative state at t = 0 (:func:`formation_jax._orbit.roe.
+    initial_relative_state`: the leader's ECI state from ``[orbit]``, its osculating frame rate when perturbed),
+    after checking that the ROE give an elliptic follower orbit."""
+    from ._orbit.roe import initial_relative_state
+
+    _require_x64()  # the conversion differences numbers of order |r_l|: it needs float64
+    a, e = float(orbit.semi_major_axis_m), float(orbit.eccentricity)
+    w, inc = float(orbit.arg_perigee_rad), float(orbit.inclination_rad)
+    da, _, dex, dey, _, diy = (c / a for c in roe_m)
+    if not 1.0 + da > 0.0:
+        raise ctx.fail(key, f"gives the follower a semi-major axis a (1 + da) <= 0 (a da = {roe_m[0]!r} m, "
+                            f"a = {a:.6g} m)")
+    e_f = math.hypot(e * math.cos(w) + dex, e * math.sin(w) + dey)
+    if not e_f < 1.0:
+        raise ctx.fail(key, f"gives the follower an eccentricity {e_f:.6g} >= 1 (the ROE need elliptic orbits)")
+    if math.sin(inc) == 0.0 and diy != 0.0:
+        raise ctx.fail(key, "a diy must be 0 for an equatorial leader (orbit.inclination_deg = 0: the node is "
+                            "undefined)")
+    p, v = initial_relative_state(orbit, leader, perturbations, jnp.asarray(roe_m, dtype=jnp.float64))
+    p, v = np.asarray(p).tolist(), np.asarray(v).tolist()
+    if not all(math.isfinite(c) for c in p + v):
+        raise ctx.fail(key, f"gives a non-finite relative state at t = 0 (position {p}, velocity {v})")
+    return p, v
 
 
 def _read_control(ctx: _Ctx, data: dict):
