@@ -24,6 +24,7 @@ nav:
   - Gradients and adjoints: gradients.md
   - Validation: validation.md
   - The seeds' corrections: seeds.md
+  - Linear models: linear.md
   - Benchmarks: benchmarks.md
   - API reference: api.md
 

@@ -32,6 +32,7 @@ from ._io.trajectory import Trajectory as Trajectory
 from ._io.trajectory import read_csv as read_csv
 from ._math import quaternion
 from ._models.absolute import rigid_body
+from ._models.linear import namespace as linear
 from ._models.relative import namespace as relative
 from ._models.relative.dynamics import FormationState as FormationState
 from ._models.relative.dynamics import LeaderKinematics as LeaderKinematics
@@ -52,6 +53,8 @@ from ._models.relative.translation import D_t as D_t
 from ._models.relative.translation import n_t as n_t
 from ._models.relative_eci import matrices as model_eci
 from ._orbit import kepler as orbit
+from ._orbit.roe import passive_safety_margin as passive_safety_margin
+from ._orbit.roe import roe as roe
 from ._scenario import Followers as Followers
 from ._scenario import Leader as Leader
 from ._scenario import Orbit as Orbit
@@ -64,6 +67,7 @@ from ._scenario import load_scenario as load_scenario
 from ._scenario import scenario_from_dict as scenario_from_dict
 from ._solve.adjoint import DiscreteAdjoint as DiscreteAdjoint
 from ._solve.simulate import simulate as simulate
+from ._solve.stm import state_transition_matrix as state_transition_matrix
 
 try:
     __version__ = importlib.metadata.version("formation-jax")
@@ -73,6 +77,8 @@ except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source tre
 __all__ = [
     # workflow
     "load_scenario", "scenario_from_dict", "simulate", "monte_carlo", "tune", "tracking_cost", "read_csv",
+    # formation design
+    "roe", "passive_safety_margin", "state_transition_matrix",
     # data types and errors
     "Scenario", "Orbit", "Leader", "Followers", "Perturbations", "Simulation", "Tuning", "MonteCarlo", "Dispersion",
     "Trajectory", "MonteCarloResult", "ScenarioError", "CheckpointMismatch",
@@ -82,7 +88,7 @@ __all__ = [
     # the formation vector field (also in fj.relative)
     "FormationState", "ModelParams", "formation_vector_field", "initial_state",
     # namespaces
-    "relative", "orbit", "quaternion", "perturbations", "rigid_body", "model_eci", "plots",
+    "relative", "orbit", "quaternion", "perturbations", "rigid_body", "model_eci", "plots", "linear",
 ]
 """The public API: workflow verbs and data types at the top, the seeds' symbols in namespaces
 (``fj.relative.C_t``, ``fj.rigid_body...``). The seed 002 matrices are still reachable at the top level

@@ -78,7 +78,9 @@ from .._models.relative.dynamics import FormationState, ModelParams, formation_v
 from .._models.relative.translation import follower_radius
 from .._orbit.kepler import orbit_radius
 from .._scenario import Scenario, _require_x64
-from .._solve.ode import DEFAULT_SOLVER, output_times, result_code
+from .._solve.closest_approach import wrap
+from .._solve.integrate import closest_approach
+from .._solve.ode import output_times, result_code
 from .._solve.simulate import simulate
 from .checkpoint import Checkpoint, fingerprint
 from .dispersion import DrawnInputs, MonteCarlo, draw_inputs, sample_key, with_inputs
@@ -130,7 +132,9 @@ class MonteCarloResult(eqx.Module):
     ``initial_attitude`` (S, n, 4) ($q_{lb,fb}$), ``drag_coefficient`` (S,), ``mass_kg`` (S, n),
     ``inertia_kg_m2`` (S, n, 3, 3), ``leader_drag_area_m2`` (S,). Final relative state (at the last output time):
     ``final_position_m``, ``final_velocity_m_s``, ``final_attitude`` ($\\eta \\ge 0$), ``final_angular_velocity_rad_s``.
-    ``min_separation_m`` (S, n): the smallest $|p|$ over the output times. ``status`` (S,): 0 = solved (module
+    ``min_separation_m`` (S, n): the closest approach to the leader, the smallest $|p|$ in continuous time (over the
+    solver's dense output, :mod:`formation_jax._solve.closest_approach`; up to 0.1 it was the smallest over the
+    output times; the key keeps its name). ``status`` (S,): 0 = solved (module
     docstring); outputs of a sample with a non-zero status are NaN. ``num_steps`` (S,): solver steps.
 
     Over time: ``t`` (T,), ``nominal_position_m`` (T, n, 3) (the undispersed scenario), and the mean, standard
@@ -264,6 +268,7 @@ class _Solved(eqx.Module):
     q: jax.Array
     w: jax.Array
     r_l: jax.Array  # (S, T): the leader's distance from the Earth's centre
+    min_separation: jax.Array  # (S, n): closest approach to the leader, continuous time
     result: jax.Array  # (S,)
     num_steps: jax.Array  # (S,)
 
@@ -271,8 +276,8 @@ class _Solved(eqx.Module):
 def _solve_independent(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) -> _Solved:
     def one(inp):
         tr = simulate(with_inputs(scenario, inp), solver=solver, max_steps=max_steps, throw=False)
-        return _Solved(p=tr.p, v=tr.v, q=tr.q, w=tr.w, r_l=jnp.linalg.norm(tr.r_l, axis=-1), result=tr.result,
-                       num_steps=tr.stats["num_steps"])
+        return _Solved(p=tr.p, v=tr.v, q=tr.q, w=tr.w, r_l=jnp.linalg.norm(tr.r_l, axis=-1),
+                       min_separation=tr.min_separation_m, result=tr.result, num_steps=tr.stats["num_steps"])
 
     return jax.vmap(one)(inputs)
 
@@ -337,15 +342,17 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
         return jnp.max(jnp.where(jnp.isfinite(rms), rms, 0.0))
 
     sc = big
+    # the closest approach of every follower to the leader (no pairs across samples)
+    tracking = wrap(solver, lambda y: (y.p, y.v), S * n, between_followers=False)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
-        DEFAULT_SOLVER() if solver is None else solver,
+        tracking,
         t0=jnp.zeros_like(sc.simulation.duration_s),
         t1=sc.simulation.duration_s,
         dt0=None,
         y0=initial_state(sc),
         args=(prm, sc.control),
-        saveat=diffrax.SaveAt(ts=output_times(sc)),
+        saveat=diffrax.SaveAt(ts=output_times(sc), solver_state=True),
         stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol, norm=norm),
         max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
         throw=False,
@@ -358,6 +365,7 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
 
     return _Solved(p=per_sample(ys.p), v=per_sample(ys.v), q=per_sample(quat_canonical(ys.q)), w=per_sample(ys.w),
                    r_l=jnp.broadcast_to(orbit_radius(p_orbit, prm.e, ys.nu), (S,) + ys.nu.shape),
+                   min_separation=jnp.sqrt(closest_approach(sol).d2).reshape(S, n),
                    result=jnp.broadcast_to(result_code(sol), (S,)),
                    num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)))
 
@@ -383,7 +391,7 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
         final_velocity_m_s=mark(s.v[:, -1]),
         final_attitude=mark(s.q[:, -1]),
         final_angular_velocity_rad_s=mark(s.w[:, -1]),
-        min_separation_m=mark(jnp.min(jnp.linalg.norm(s.p, axis=-1), axis=1)),
+        min_separation_m=mark(s.min_separation),
         position_error_m=mark(jnp.linalg.norm(s.p - nominal_p, axis=-1)),
         status=status,
         num_steps=s.num_steps.astype(jnp.int64),

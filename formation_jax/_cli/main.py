@@ -111,6 +111,8 @@ def _simulate(args) -> int:
     steps = int(traj.stats["num_steps"])
     print(f"simulated {traj.num_followers} follower(s) over {float(scenario.simulation.duration_s):g} s "
           f"in {elapsed:.1f} s ({steps} steps)")
+    for line in traj.closest_approach_lines():
+        print(line)
     print(f"wrote trajectory CSV: {os.path.abspath(args.out)}")
     if args.oem is not None:
         os.makedirs(os.path.dirname(os.path.abspath(args.oem)), exist_ok=True)

@@ -26,6 +26,11 @@ class Trajectory(eqx.Module):
     statistics; ``q_norm`` (T, n): the norm of the integrated $q_{lb,fb}$ before normalisation (a
     drift diagnostic; ``q`` itself is normalised); ``result``: diffrax's result code (0 = success),
     meaningful with ``throw=False``.
+
+    Closest approach, in continuous time (the minimum over the solver's dense output, not over the output grid:
+    :mod:`formation_jax._solve.closest_approach`): ``min_separation_m`` (n,) each follower's smallest distance
+    from the leader [m] and ``min_separation_t_s`` (n,) when; ``min_follower_separation_m`` (n, n) and
+    ``min_follower_separation_t_s`` (n, n) the same between followers (``inf`` and ``nan`` on the diagonal).
     """
 
     t: Float[Array, " T"]
@@ -42,6 +47,25 @@ class Trajectory(eqx.Module):
     q_norm: Float[Array, "T n"]
     stats: dict
     result: Int[Array, ""]
+    min_separation_m: Float[Array, " n"] | None = None
+    min_separation_t_s: Float[Array, " n"] | None = None
+    min_follower_separation_m: Float[Array, "n n"] | None = None
+    min_follower_separation_t_s: Float[Array, "n n"] | None = None
+
+    def closest_approach_lines(self) -> list[str]:
+        """The closest approaches as lines of text, one per follower (what the command prints)."""
+        if self.min_separation_m is None:
+            return []
+        d, t = np.asarray(self.min_separation_m), np.asarray(self.min_separation_t_s)
+        dff, tff = np.asarray(self.min_follower_separation_m), np.asarray(self.min_follower_separation_t_s)
+        lines = []
+        for i in range(self.num_followers):
+            line = f"follower {i}: closest approach to the leader {d[i]:.6g} m at t = {t[i]:.6g} s"
+            if self.num_followers > 1:
+                j = int(np.argmin(np.where(np.arange(self.num_followers) == i, np.inf, dff[i])))
+                line += f"; to follower {j}: {dff[i, j]:.6g} m at t = {tff[i, j]:.6g} s"
+            lines.append(line)
+        return lines
 
     @property
     def num_followers(self) -> int:

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from .closest_approach import wrap
 from .ode import DEFAULT_SOLVER, solve_ode
 
 
@@ -228,6 +229,7 @@ class SavedSolution(eqx.Module):
     ys: Any
     stats: dict
     result: Any
+    solver_state: Any = None
 
 
 def _counts(stats: dict) -> dict:
@@ -235,27 +237,46 @@ def _counts(stats: dict) -> dict:
     return {k: v for k, v in stats.items() if k != "max_steps"}
 
 
+def _tracking(solver, separation, unravel=None):
+    """``solver`` wrapped to track the closest approach (``separation = (fn, n, linear)`` or None: unwrapped);
+    ``unravel``: the solve sees the flattened state."""
+    if separation is None:
+        return solver
+    fn, n, linear = separation
+    return wrap(solver, fn if unravel is None else (lambda z: fn(unravel(z))), n, linear=linear)
+
+
+def _closest(sol, separation):
+    return None if separation is None else sol.solver_state[1]
+
+
 @eqx.filter_custom_vjp
-def _saved(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw, progress_meter, dt0):
-    """States at ``ts`` of ``vector_field`` from $t = 0$ to ``t1``; ``vjp_arg = (y0, args, t1, ts)``."""
+def _saved(vjp_arg, vector_field, solver, rtol, atol, max_steps, throw, progress_meter, dt0, separation):
+    """States at ``ts`` of ``vector_field`` from $t = 0$ to ``t1``; ``vjp_arg = (y0, args, t1, ts)``; with
+    ``separation``, also the closest approach (not differentiated: its cotangent is dropped)."""
     y0, args, t1, ts = vjp_arg
-    sol = solve_ode(vector_field, y0, args, t1=t1, saveat=diffrax.SaveAt(ts=ts), rtol=rtol, atol=atol,
-                    max_steps=max_steps[0], solver=solver, throw=throw, progress_meter=progress_meter, dt0=dt0)
-    return sol.ys, _counts(sol.stats), sol.result
+    sol = solve_ode(vector_field, y0, args, t1=t1, saveat=diffrax.SaveAt(ts=ts, solver_state=separation is not None),
+                    rtol=rtol, atol=atol, max_steps=max_steps[0], solver=_tracking(solver, separation), throw=throw,
+                    progress_meter=progress_meter, dt0=dt0)
+    return sol.ys, _counts(sol.stats), sol.result, _closest(sol, separation)
 
 
 @_saved.def_fwd
-def _saved_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw, progress_meter, dt0):
+def _saved_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw, progress_meter, dt0,
+               separation):
     y0, args, t1, ts = vjp_arg
-    sol, unravel, n = _dense_solve(vector_field, y0, args, t1, diffrax.SaveAt(ts=ts, dense=True), solver, rtol,
-                                   atol, max_steps, throw, progress_meter, dt0)
+    _, unravel0 = ravel_pytree(y0)
+    saveat = diffrax.SaveAt(ts=ts, dense=True, solver_state=separation is not None)
+    sol, unravel, n = _dense_solve(vector_field, y0, args, t1, saveat, _tracking(solver, separation, unravel0),
+                                   rtol, atol, max_steps, throw, progress_meter, dt0)
     dense = sol.interpolation
-    return (jax.vmap(unravel)(sol.ys), _counts(sol.stats), sol.result), (dense.ts, dense.infos, n)
+    out = (jax.vmap(unravel)(sol.ys), _counts(sol.stats), sol.result, _closest(sol, separation))
+    return out, (dense.ts, dense.infos, n)
 
 
 @_saved.def_bwd
 def _saved_bwd(residuals, cot, perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw,
-               progress_meter, dt0):
+               progress_meter, dt0, separation):
     step_ts, infos, n = residuals
     y0, args, t1, ts = vjp_arg
     p_y0, p_args, p_t1, p_ts = perturbed
@@ -306,16 +327,19 @@ def _saved_bwd(residuals, cot, perturbed, vjp_arg, vector_field, solver, rtol, a
 
 
 def saved_states(vector_field, solver, y0, args, t1, ts, *, rtol, atol, max_steps: int, adjoint: DiscreteAdjoint,
-                 throw=True, progress_meter=None, dt0=None) -> SavedSolution:
+                 throw=True, progress_meter=None, dt0=None, separation=None) -> SavedSolution:
     """The states at output times ``ts`` of $\\dot y = f(t, y, \\mathrm{args})$, $y(0) = y_0$, up to ``t1``
     (diffrax, ``PIDController(rtol, atol)``, at most ``max_steps`` steps), differentiable in reverse mode by
-    :class:`DiscreteAdjoint` with respect to ``y0``, the floating-point leaves of ``args``, ``t1`` and ``ts``."""
+    :class:`DiscreteAdjoint` with respect to ``y0``, the floating-point leaves of ``args``, ``t1`` and ``ts``.
+    ``separation = (fn, n, linear)``: also track the closest approach (``solver_state[1]``, not differentiated)."""
     solver = DEFAULT_SOLVER() if solver is None else solver
     _tableau(solver)  # refuse other solvers before tracing the solve
     names = set(solver.interpolation_cls.__init__.__code__.co_varnames) & {"y0", "y1", "k"}
     if names != {"y0", "y1", "k"}:
         raise ValueError(f"DiscreteAdjoint needs a solver whose dense output is (y0, y1, k); "
                          f"{type(solver).__name__} is not supported with output times")
-    ys, stats, result = _saved((y0, args, t1, ts), vector_field, solver, rtol, atol,
-                               (max_steps, adjoint.max_steps), throw, progress_meter, dt0)
-    return SavedSolution(ts=ts, ys=ys, stats={**stats, "max_steps": max_steps}, result=result)
+    ys, stats, result, closest = _saved((y0, args, t1, ts), vector_field, solver, rtol, atol,
+                                        (max_steps, adjoint.max_steps), throw, progress_meter, dt0, separation)
+    closest = jax.lax.stop_gradient(closest)  # documented: the closest approach carries no gradient here
+    return SavedSolution(ts=ts, ys=ys, stats={**stats, "max_steps": max_steps}, result=result,
+                         solver_state=(None, closest))

@@ -13,6 +13,7 @@ from .._models.relative.dynamics import FormationState, ModelParams, formation_v
 from .._models.relative_eci.engine import solve_relative_eci
 from .._scenario import Scenario, _require_x64
 from .adjoint import DiscreteAdjoint
+from .closest_approach import trajectory_fields
 from .integrate import integrate
 from .ode import output_times, result_code
 
@@ -28,14 +29,19 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
                       max_steps=max_steps, throw=throw, dt0=dt0)
     sol = integrate(sc, formation_vector_field, initial_state(sc, prm), (prm, inputs), t1=sc.simulation.duration_s,
                     ts=output_times(sc), solver=solver, adjoint=adjoint, progress_meter=progress_meter,
-                    max_steps=max_steps, throw=throw, dt0=dt0, flatten=prm.leader)
+                    max_steps=max_steps, throw=throw, dt0=dt0, flatten=prm.leader, separation=_relative_motion)
     ys: FormationState = sol.ys
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l), w_l=w_l,
         r_l=r_l, v_l=v_l, omega_l=omega_l, q_norm=jnp.linalg.norm(ys.q, axis=-1), stats=sol.stats,
-        result=result_code(sol),
+        result=result_code(sol), **trajectory_fields(sol, sc.followers.count),
     )
+
+
+def _relative_motion(y: FormationState):
+    """The followers' positions relative to the leader and their rates (LVLH, v = dp/dt seen there)."""
+    return y.p, y.v
 
 
 def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None,

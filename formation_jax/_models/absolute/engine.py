@@ -72,6 +72,7 @@ from ..._math.quaternion import (
 from ..._orbit.kepler import elements_to_eci, frame_transport, lvlh_matrix, true_anomaly_from_eci
 from ..._orbit.leader import E_Z, OsculatingFrame
 from ..._perturbations.gravity_gradient import gravity_gradient_torque
+from ..._solve.closest_approach import trajectory_fields
 from ..._solve.integrate import integrate
 from ..._solve.ode import output_times, result_code
 from ..relative.dynamics import (
@@ -426,11 +427,19 @@ def solve_absolute(sc: Scenario, prm: ModelParams, inputs, **integrate_kwargs) -
 
     ap = AbsoluteParams.from_scenario(sc, prm)
     sol = integrate(sc, absolute_vector_field, absolute_initial_state(sc, ap), (ap, inputs),
-                    t1=sc.simulation.duration_s, ts=output_times(sc), flatten=ap.model.leader, **integrate_kwargs)
+                    t1=sc.simulation.duration_s, ts=output_times(sc), flatten=ap.model.leader,
+                    separation=lambda y: _relative_motion(y, ap), separation_linear=False, **integrate_kwargs)
     ys, lks = jax.vmap(lambda y: relative_state(y, ap))(sol.ys)
     nu = unwrap_true_anomaly(ys.nu, sc.orbit.true_anomaly_rad)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l),
         w_l=ys.w_l, r_l=ys.r_l, v_l=ys.v_l, omega_l=jax.vmap(LeaderKinematics.frame_rate)(lks),
         q_norm=jnp.linalg.norm(sol.ys.q[:, 1:], axis=-1), stats=sol.stats,
-        result=result_code(sol))
+        result=result_code(sol), **trajectory_fields(sol, sc.followers.count))
+
+
+def _relative_motion(y: AbsoluteState, ap: AbsoluteParams):
+    """The followers' centres of mass relative to the leader's and their rates (LVLH, v = dp/dt seen there): a
+    nonlinear function of the state (the attitudes place the centres of mass)."""
+    ys, _ = relative_state(y, ap)
+    return ys.p, ys.v

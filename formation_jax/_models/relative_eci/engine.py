@@ -55,6 +55,7 @@ from ..._io.trajectory import Trajectory
 from ..._math.quaternion import quat_canonical, quat_rotate_inverse, quat_T
 from ..._orbit.kepler import R_i_l
 from ..._perturbations.gravity_gradient import gravity_gradient_torque
+from ..._solve.closest_approach import trajectory_fields
 from ..._solve.integrate import integrate
 from ..._solve.ode import output_times, result_code
 from ..relative.dynamics import (
@@ -215,10 +216,16 @@ def solve_relative_eci(sc: Scenario, prm: ModelParams, inputs, **integrate_kwarg
 
     ep = ECIParams(model=prm, raan=sc.orbit.raan_rad)
     sol = integrate(sc, relative_eci_vector_field, relative_eci_initial_state(sc, ep), (ep, inputs),
-                    t1=sc.simulation.duration_s, ts=output_times(sc), flatten=prm.leader, **integrate_kwargs)
+                    t1=sc.simulation.duration_s, ts=output_times(sc), flatten=prm.leader,
+                    separation=_relative_motion, **integrate_kwargs)
     ys = jax.vmap(lambda y: relative_state(y, ep))(sol.ys)
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(sol.ys.q_l),
         w_l=w_l, r_l=r_l, v_l=v_l, omega_l=omega_l, q_norm=jnp.linalg.norm(sol.ys.q, axis=-1), stats=sol.stats,
-        result=result_code(sol))
+        result=result_code(sol), **trajectory_fields(sol, sc.followers.count))
+
+
+def _relative_motion(y: ECIState):
+    """The followers' positions relative to the leader and their rates (ECI components)."""
+    return y.p_i, y.p_i_dot
