@@ -34,6 +34,8 @@ SMALL_PARAMETERS: dict[str, str] = {
     "03_gain_tuning.ipynb": "STEPS = 3\nHORIZON_S = 300.0",
     "02_monte_carlo.ipynb": "SAMPLES = 16\nDURATION_S = 600.0",
     "05_perturbed_leader.ipynb": "ORBITS = 0.1\nSAMPLES_PER_ORBIT = 100\nSTEPS = 2\nHORIZON_S = 300.0",
+    "06_formation_design.ipynb": "ORBITS = 1\nSAMPLES_PER_ORBIT = 20\nN_SEPARATIONS = 5\nN_ECCENTRICITIES = 2\n"
+                                 "SAMPLES = 16\nMC_ORBITS = 1",
 }
 """Source of the ``parameters`` cell, per notebook file name, for the test run."""
 
