@@ -17,6 +17,7 @@ import importlib.metadata
 
 from . import _perturbations as perturbations
 from . import plots
+from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._campaigns.checkpoint import CheckpointMismatch as CheckpointMismatch
 from ._campaigns.cost import tracking_cost as tracking_cost
 from ._campaigns.dispersion import Dispersion as Dispersion
@@ -77,6 +78,7 @@ except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source tre
 __all__ = [
     # workflow
     "load_scenario", "scenario_from_dict", "simulate", "monte_carlo", "tune", "tracking_cost", "read_csv",
+    "enable_compilation_cache",
     # formation design
     "roe", "passive_safety_margin", "state_transition_matrix",
     # data types and errors

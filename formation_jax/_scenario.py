@@ -8,7 +8,6 @@ arrays (differentiable, vmappable); counts and mode names are static fields.
 
 from __future__ import annotations
 
-import datetime
 import json
 import math
 import os
@@ -23,6 +22,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._constants import R_EARTH
+from ._io.oem import parse_epoch as parse_epoch  # the epoch of [orbit] is for CCSDS files
 from ._perturbations.atmosphere import ATMOSPHERES
 
 ATTITUDE_MODES = ("free", "lvlh")
@@ -421,19 +421,6 @@ def _mass(ctx: _Ctx, key: str, m: float) -> float:
 
 MAX_OUTPUTS = 10_000_000
 """The most output times a scenario may ask for (``simulation.duration_s / simulation.output_step_s``)."""
-
-
-def parse_epoch(text: str) -> datetime.datetime:
-    """The UTC instant of an ISO 8601 string such as ``"2026-06-01T00:00:00Z"`` (an explicit offset is converted
-    to UTC; a string without one is read as UTC).
-
-    Raises:
-        ValueError: not an ISO 8601 date and time.
-    """
-    when = datetime.datetime.fromisoformat(text)
-    if when.tzinfo is None:
-        return when.replace(tzinfo=datetime.UTC)
-    return when.astimezone(datetime.UTC)
 
 
 def _check_epoch(ctx: _Ctx, text: str) -> str:

@@ -5,7 +5,14 @@ XLA CPU loop option to ``XLA_FLAGS`` (:mod:`formation_jax._xla_flags`), which mu
 computation: hence the import here, before any test module runs.
 """
 
-import jax
+import os
+
+# the commands turn on the persistent compilation cache (and, for simulate and montecarlo, equinox's checks as NaN
+# outputs) for the rest of their process: not in this shared test process, where main() is called in-process.
+# tests/test_cache.py runs the commands in subprocesses with their own cache directories.
+os.environ["FORMATION_JAX_CACHE_DIR"] = "off"
+
+import jax  # noqa: E402
 
 import formation_jax  # noqa: F401  (sets the XLA CPU option before JAX creates its backends)
 

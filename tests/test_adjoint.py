@@ -183,3 +183,28 @@ def test_discrete_adjoint_through_simulate_refuses_what_it_cannot_do():
     sc = fj.load_scenario(TUMBLING)
     with pytest.raises(ValueError, match="explicit Runge-Kutta"):
         fj.simulate(sc, adjoint=fj.DiscreteAdjoint(), solver=diffrax.Kvaerno5())
+
+
+def test_a_diffrax_adjoint_dispatched_by_the_package_and_batched_through_simulate():
+    adj = fj.DiscreteAdjoint()
+    assert isinstance(adj, diffrax.AbstractAdjoint)
+    with pytest.raises(NotImplementedError, match="pass it to fj.simulate"):
+        diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, a: -y), diffrax.Tsit5(), 0.0, 1.0, 0.1, jnp.ones(2),
+                            adjoint=adj)
+    # batched solves: jax.vmap of the gradient through simulate equals the gradients one at a time
+    sc = fj.load_scenario(TUMBLING)
+    sc = eqx.tree_at(lambda s: s.simulation.duration_s, sc, jnp.asarray(300.0))
+
+    def g(m):
+        s = eqx.tree_at(lambda s: s.followers.mass_kg, sc, m)
+        return jax.grad(lambda m: trajectory_functional(fj.simulate(
+            eqx.tree_at(lambda s: s.followers.mass_kg, s, m), adjoint=adj)))(m)
+
+    masses = jnp.stack([sc.followers.mass_kg, 1.5 * sc.followers.mass_kg])
+    batch = np.asarray(eqx.filter_jit(jax.vmap(g))(masses))
+    for k in range(2):
+        ref = np.asarray(eqx.filter_jit(jax.grad(lambda m: trajectory_functional(fj.simulate(
+            eqx.tree_at(lambda s: s.followers.mass_kg, sc, m),
+            adjoint=diffrax.RecursiveCheckpointAdjoint()))))(masses[k]))
+        np.testing.assert_allclose(batch[k], ref, rtol=1e-8, atol=1e-12 * np.max(np.abs(ref)))
+    assert not np.allclose(batch[0], batch[1], rtol=1e-3)

@@ -59,7 +59,8 @@ def test_simulate_writes_csv_and_figures(run, capsys):
     lines = csv.read_text().splitlines()
     assert lines[0] == CSV_HEADER
     assert len(lines) == 1 + 2 * 6  # two followers x (0, 60, ..., 300)
-    for name in ("relative_position_velocity.png", "relative_attitude_angular_velocity.png"):
+    for name in ("relative_position_velocity.png", "relative_attitude_angular_velocity.png",
+                 "relative_orbital_elements.png"):
         png = d / "figs" / name
         assert png.stat().st_size > 10_000
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -82,7 +83,8 @@ def test_help_documents_every_option():
     r = subprocess.run([sys.executable, "-m", "formation_jax", "simulate", "--help"], capture_output=True,
                        text=True)
     assert r.returncode == 0
-    for opt in ("--out", "--plots", "--no-plots", "--no-progress", "--max-steps", "scenario"):
+    for opt in ("--out", "--plots", "--no-plots", "--progress", "--no-progress", "--max-steps", "--no-cache",
+                "scenario"):
         assert opt in r.stdout
     r = subprocess.run([sys.executable, "-m", "formation_jax", "--help"], capture_output=True, text=True)
     assert "simulate" in r.stdout
@@ -98,3 +100,16 @@ def test_max_steps_is_a_clear_error(tmp_path, capsys):
     assert "step limit" in err and len(err.strip().splitlines()) == 1
     assert err.startswith(f"formation-jax: error: {scen}: ")  # names the file, like every other error
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_progress_bar_speaks_simulated_time_and_closest_approach_is_printed(tmp_path, capsys):
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT)
+    rc = main(["simulate", str(scen), "--out", str(tmp_path / "x.csv"), "--no-plots", "--progress"])
+    out, err = capsys.readouterr()
+    assert rc == 0
+    assert "300/300 s simulated" in err and "orbits" in err  # the bar: simulated seconds and orbits
+    traj = fj.simulate(fj.load_scenario(scen))
+    lines = [line for line in out.splitlines() if "closest approach" in line]
+    assert len(lines) == 2  # one per follower, the nearest other follower too
+    assert f"{float(traj.min_separation_m[0]):.6g} m" in lines[0] and "to follower 1" in lines[0]

@@ -192,7 +192,7 @@ def test_resimulating_a_sample_reproduces_its_final_state(sc, mc10, k):
     np.testing.assert_allclose(tr.v[-1], mc10.final_velocity_m_s[k], **ROUNDING)
     np.testing.assert_allclose(tr.q[-1], mc10.final_attitude[k], **ROUNDING)
     np.testing.assert_allclose(tr.w[-1], mc10.final_angular_velocity_rad_s[k], rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(np.min(np.linalg.norm(tr.p, axis=-1), axis=0), mc10.min_separation_m[k], **ROUNDING)
+    np.testing.assert_allclose(tr.min_separation_m, mc10.min_separation_m[k], **ROUNDING)
 
 
 def test_statistics_over_samples(sc, mc10):

@@ -28,26 +28,33 @@ def test_with_option(flags, expected):
     assert xf.with_option(flags) == expected
 
 
-def test_apply_when_backends_exist_warns_and_leaves_flags():
-    # this test process has computed already, so it is too late for XLA to see a new flag
-    import jax.numpy as jnp
-
-    jnp.zeros(1).block_until_ready()
+@pytest.mark.parametrize("version, changes", [((0, 10), True), ((0, 7), True), ((0, 6), False), ((0, 11), False),
+                                             ((1, 0), False)])
+def test_gated_by_the_measured_jaxlib_versions(version, changes):
     env = {"XLA_FLAGS": "--a=b"}
-    with pytest.warns(UserWarning, match="imported after JAX created its backends"):
-        assert not xf.apply(env)
-    assert env == {"XLA_FLAGS": "--a=b"}
+    assert xf.apply(env, version=version) is changes
+    assert env["XLA_FLAGS"] == (f"--a=b --xla_backend_extra_options={ENTRY}" if changes else "--a=b")
+
+
+def test_installed_jaxlib_is_read_from_its_metadata():
+    import jaxlib
+
+    assert not xf.measured(None)  # an unknown version is not one that was measured
+    assert xf.jaxlib_version() == tuple(int(x) for x in jaxlib.__version__.split(".")[:2])
+
+
+def test_no_private_jax_import():
+    import inspect
+
+    assert "jax._src" not in inspect.getsource(xf)
 
 
 @pytest.mark.parametrize("value, changes", [("1", False), ("yes", False), ("0", True), ("", True)])
-def test_opt_out(monkeypatch, value, changes):
-    from jax._src import xla_bridge
-
-    monkeypatch.setattr(xla_bridge, "backends_are_initialized", lambda: False)
+def test_opt_out(value, changes):
     env = {xf.OPT_OUT: value}
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert xf.apply(env) is changes
+        assert xf.apply(env, version=xf.MEASURED[1]) is changes
     assert ("XLA_FLAGS" in env) is changes
     if changes:
         assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={ENTRY}"
@@ -55,5 +62,5 @@ def test_opt_out(monkeypatch, value, changes):
 
 def test_already_set_is_left_alone():
     env = {"XLA_FLAGS": f"--xla_backend_extra_options={xf.OPTION}=7"}
-    assert not xf.apply(env)
+    assert not xf.apply(env, version=xf.MEASURED[1])
     assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={xf.OPTION}=7"

@@ -43,7 +43,10 @@ def _build_parser() -> argparse.ArgumentParser:
                      help="also write the ECI states as a CCSDS OEM (one segment per spacecraft, EME2000, epochs "
                           "from orbit.epoch)")
     sim.add_argument("--no-plots", action="store_true", help="do not write figures")
-    sim.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    sim.add_argument("--progress", action="store_true",
+                     help="show a progress bar over the simulated time (off by default: most runs take "
+                          "milliseconds once compiled, and a program with the bar cannot be cached)")
+    sim.add_argument("--no-progress", action="store_true", help="no progress bar (the default)")
     sim.add_argument("--max-steps", type=int, default=None,
                      help="solver step limit (default: the scenario's simulation.max_steps)")
     tune = sub.add_parser(
@@ -69,21 +72,34 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     cost.add_argument("scenario", help="scenario TOML file with a [control] section")
     _cli_montecarlo.add_parser(sub)
+    for p in sub.choices.values():
+        p.add_argument("--no-cache", action="store_true",
+                       help="do not use the persistent compilation cache (default: on, in $FORMATION_JAX_CACHE_DIR, "
+                            "else $XDG_CACHE_HOME/formation-jax or ~/.cache/formation-jax; "
+                            "FORMATION_JAX_CACHE_DIR=off turns it off too)")
     return parser
 
 
 def _simulate(args) -> int:
-    import diffrax
-
     from .._scenario import load_scenario
     from .._solve.simulate import simulate
 
     scenario = load_scenario(args.scenario)
     if args.max_steps is not None and args.max_steps <= 0:
         raise CommandError("--max-steps must be > 0")
-    progress = diffrax.NoProgressMeter() if args.no_progress else diffrax.TqdmProgressMeter()
+    progress = None
+    if args.progress and not args.no_progress:  # simulated seconds and orbits
+        import math
+
+        from .._orbit.kepler import mean_motion
+        from .._solve.progress import SimulatedTimeProgressMeter
+
+        progress = SimulatedTimeProgressMeter(
+            duration_s=float(scenario.simulation.duration_s),
+            period_s=2.0 * math.pi / float(mean_motion(scenario.orbit.semi_major_axis_m)))
     t0 = time.perf_counter()
-    traj = simulate(scenario, progress_meter=progress, max_steps=args.max_steps)
+    # throw=False: the result code is read below (a program without error callbacks can be cached)
+    traj = simulate(scenario, progress_meter=progress, max_steps=args.max_steps, throw=False)
     traj.p.block_until_ready()
     elapsed = time.perf_counter() - t0
     # never write a trajectory that is not finite or has a follower below the Earth's surface
@@ -92,6 +108,14 @@ def _simulate(args) -> int:
     from .._constants import R_EARTH
 
     source = args.scenario if args.scenario is not None else "<built-in seed scenario>"
+    if int(traj.result) != 0:
+        from .._solve.ode import MAX_STEPS_REACHED
+
+        if int(traj.result) == MAX_STEPS_REACHED:
+            raise CommandError(f"{source}: the solver reached its step limit before the end of the simulation; "
+                               "raise simulation.max_steps in the scenario (or --max-steps), or loosen rtol/atol "
+                               "(no CSV written)")
+        raise CommandError(f"{source}: the solver failed (diffrax result code {int(traj.result)}; no CSV written)")
     t_s = np.asarray(traj.t)
     finite = np.isfinite(t_s) & np.isfinite(np.asarray(traj.nu)) & np.all(np.isfinite(np.asarray(traj.r_l)), axis=-1)
     finite = finite[:, None] & np.all([np.all(np.isfinite(np.asarray(x)), axis=-1)
@@ -119,11 +143,13 @@ def _simulate(args) -> int:
         traj.to_oem(args.oem, scenario.orbit.epoch, comments=[f"formation-jax simulate {source}"])
         print(f"wrote CCSDS OEM: {os.path.abspath(args.oem)}")
     if not args.no_plots:
-        from ..plots import save_trajectory_figures
+        from ..plots import save_roe_figure, save_trajectory_figures
 
         ctl = scenario.control
         targets = {} if ctl is None else {"target_position": ctl.position_m, "target_attitude": ctl.attitude}
-        for path in save_trajectory_figures(traj, args.plots, **targets):
+        paths = save_trajectory_figures(traj, args.plots, **targets)
+        paths.append(save_roe_figure(scenario, traj, args.plots))
+        for path in paths:
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0
 
@@ -190,7 +216,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _enable_x64()
+    from .._cache import checks_without_callbacks, enable_compilation_cache
     from .._scenario import ScenarioError
+
+    if not getattr(args, "no_cache", False):
+        if args.command in ("simulate", "montecarlo"):
+            checks_without_callbacks()
+        enable_compilation_cache()
 
     try:
         if args.command == "simulate":

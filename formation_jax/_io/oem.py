@@ -250,3 +250,16 @@ def write_oems(directory: str | os.PathLike, *, epoch: datetime.datetime, t_s, o
         _write(path, text)
         paths.append(path)
     return paths
+
+
+def parse_epoch(text: str) -> datetime.datetime:
+    """The UTC instant of an ISO 8601 string such as ``"2026-06-01T00:00:00Z"`` (an explicit offset is converted
+    to UTC; a string without one is read as UTC).
+
+    Raises:
+        ValueError: not an ISO 8601 date and time.
+    """
+    when = datetime.datetime.fromisoformat(text)
+    if when.tzinfo is None:
+        return when.replace(tzinfo=datetime.UTC)
+    return when.astimezone(datetime.UTC)

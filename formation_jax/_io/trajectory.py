@@ -97,8 +97,7 @@ class Trajectory(eqx.Module):
         """Write the CCSDS OEM of ``shared/spec/scenario.md``: one file, one segment per spacecraft (``leader``,
         ``follower-0``, ...), ECI (EME2000) states in km and km/s at ``epoch`` (ISO 8601 UTC, the scenario's
         ``orbit.epoch``) plus the output times (:func:`formation_jax._io.oem.write_formation_oem`)."""
-        from .._scenario import parse_epoch
-        from .oem import write_formation_oem
+        from .oem import parse_epoch, write_formation_oem
 
         r_f, v_f = self.eci_states()
         objects = [("leader", np.asarray(self.r_l), np.asarray(self.v_l))]

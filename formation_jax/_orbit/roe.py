@@ -29,7 +29,7 @@ References:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -42,9 +42,9 @@ from .._perturbations.acceleration import perturbing_acceleration
 from .kepler import elements_to_eci, lvlh_matrix, mean_motion, rot_x, rot_z, solve_kepler
 from .leader import E_Z, frame_rate
 
-if TYPE_CHECKING:
-    from .._io.trajectory import Trajectory
-    from .._scenario import Leader, Orbit, Perturbations, Scenario
+# The scenario's and the trajectory's types are not imported, not even for type checking: the scenario loader calls
+# this module (roe_m), so an import back would be a cycle. Scenario, Orbit, Leader, Perturbations and Trajectory
+# are those of formation_jax.
 
 Elements = tuple[Scalar, Scalar, Scalar, Scalar, Scalar, Scalar]
 """Classical osculating elements $(a, e, i, \\Omega, \\omega, M)$ [m, -, rad, rad, rad, rad]."""
@@ -274,7 +274,7 @@ def roe_from_relative_state(r_l: Vec3, v_l: Vec3, p: Vec3, v: Vec3, omega_l: Vec
     return _roe_from_nonsingular(_eci_to_nonsingular(r_l, v_l, mu), _eci_to_nonsingular(r_f, v_f, mu))
 
 
-def leader_frame_rate(r_l: Vec3, v_l: Vec3, perturbations: Perturbations | None = None,
+def leader_frame_rate(r_l: Vec3, v_l: Vec3, perturbations: Any = None,
                       ballistic_l: ScalarLike = 0.0) -> Vec3:
     r"""LVLH's angular velocity $\omega_l$ (LVLH components) at the leader's ECI state.
 
@@ -296,7 +296,7 @@ def leader_frame_rate(r_l: Vec3, v_l: Vec3, perturbations: Perturbations | None 
     return frame_rate(r_l, v_l, a_pert)
 
 
-def initial_relative_state(orbit: Orbit, leader: Leader, perturbations: Perturbations,
+def initial_relative_state(orbit: Any, leader: Any, perturbations: Any,
                            roe: Vec6) -> tuple[Vec3, Vec3]:
     r"""The relative state at t = 0 of a follower given by its ROE (the scenario key ``roe_m``).
 
@@ -316,7 +316,7 @@ _roe_batch = jax.jit(jax.vmap(jax.vmap(roe_from_relative_state, in_axes=(None, N
                               in_axes=(0, 0, 0, 0, 0)))
 
 
-def roe(scenario: Scenario, traj: Trajectory) -> Float[Array, "T n 6"]:
+def roe(scenario: Any, traj: Any) -> Float[Array, "T n 6"]:
     r"""The ROE of every follower at every output time of a simulation [m].
 
     From the trajectory's leader state (``traj.r_l``, ``traj.v_l``), the frame's rate ``traj.omega_l`` and the

@@ -40,7 +40,7 @@ from .closest_approach import wrap
 from .ode import DEFAULT_SOLVER, solve_ode
 
 
-class DiscreteAdjoint(eqx.Module):
+class DiscreteAdjoint(diffrax.AbstractAdjoint):
     """Reverse-mode gradients of a solve by the transposed Runge-Kutta steps of its accepted steps.
 
     Pass it as ``adjoint=`` to :func:`formation_jax.tracking_cost` (the default there and in
@@ -63,6 +63,16 @@ class DiscreteAdjoint(eqx.Module):
     """
 
     max_steps: int = eqx.field(static=True, default=4096)
+
+    def loop(self, **kwargs):
+        """A ``diffrax.AbstractAdjoint``, dispatched by the package: its forward pass is diffrax's own solve and its
+        backward pass the package's (module docstring), wrapped around the whole solve rather than inside diffrax's
+        loop. Given to ``diffrax.diffeqsolve`` directly it refuses, with where to pass it instead."""
+        raise NotImplementedError(
+            "formation_jax.DiscreteAdjoint is applied by formation-jax around the whole solve: pass it to "
+            "fj.simulate(..., adjoint=...), fj.tracking_cost or fj.tune (every model, also under jax.vmap), not to "
+            "diffrax.diffeqsolve; for a solve of your own use formation_jax._solve.adjoint.saved_states or "
+            "final_state")
 
     def __check_init__(self):
         if not isinstance(self.max_steps, int) or isinstance(self.max_steps, bool) or self.max_steps <= 0:

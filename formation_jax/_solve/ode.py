@@ -46,3 +46,7 @@ def result_code(sol: diffrax.Solution):
     Monte Carlo's ``status`` keep. diffrax exposes the code only as the enumeration item's ``_value``: this is
     the one place that reads it."""
     return sol.result._value
+
+
+MAX_STEPS_REACHED = int(diffrax.RESULTS.max_steps_reached._value)
+"""The :func:`result_code` of a solve that stopped at its step limit."""

@@ -64,3 +64,22 @@ def plot_roe(scenario, traj, title: str | None = None):
     fig.suptitle(title or "Relative orbital elements of the follower(s)")
     fig.tight_layout()
     return fig
+
+
+FIG_ROE = "relative_orbital_elements.png"
+"""The file name :func:`save_roe_figure` (and ``formation-jax simulate``) writes."""
+
+
+def save_roe_figure(scenario, traj, directory=".", title: str | None = None) -> str:
+    """Write :func:`plot_roe` as ``relative_orbital_elements.png`` into ``directory``; returns its path."""
+    import os
+
+    from .trajectory import save_figure
+
+    plt = _pyplot()
+    os.makedirs(directory, exist_ok=True)
+    fig = plot_roe(scenario, traj, title=title)
+    path = os.path.join(os.fspath(directory), FIG_ROE)
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
