@@ -149,6 +149,33 @@ class Tuning(eqx.Module):
                    weight_control=f(d["weight_control"]), steps=d["steps"], samples=d["samples"])
 
 
+SEED_MAX = 2**63
+"""Monte Carlo seeds are integers in ``[0, SEED_MAX)``."""
+
+
+class Dispersion(eqx.Module):
+    """1-sigma dispersions of ``[montecarlo.dispersion]`` (zero: not dispersed); how they are drawn:
+    :mod:`formation_jax._campaigns.dispersion`."""
+
+    position_m: Float[Array, 3]
+    velocity_m_s: Float[Array, 3]
+    attitude_rad: Float[Array, ""]
+    angular_velocity_rad_s: Float[Array, ""]
+    drag_coefficient: Float[Array, ""]
+    mass_fraction: Float[Array, ""]
+    inertia_fraction: Float[Array, ""]
+    leader_drag_area_fraction: Float[Array, ""]
+
+
+class MonteCarlo(eqx.Module):
+    """The ``[montecarlo]`` section: sample count and seed (static), keep-out radius, dispersions."""
+
+    dispersion: Dispersion
+    keep_out_radius_m: Float[Array, ""] | None = None
+    samples: int = eqx.field(static=True, default=1000)
+    seed: int = eqx.field(static=True, default=0)
+
+
 class Scenario(eqx.Module):
     """A whole formation problem: one leader, its followers, perturbations and the simulation setup.
 
@@ -163,7 +190,7 @@ class Scenario(eqx.Module):
     simulation: Simulation
     control: Any = None
     tuning: Tuning | None = None
-    montecarlo: Any = None
+    montecarlo: MonteCarlo | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -235,7 +262,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "weight_control": ("number", 1e-3),
         "samples": ("integer", 16),
     },
-    # [montecarlo] (formation_jax._campaigns.dispersion): sample count, seed, keep-out radius and 1-sigma dispersions
+    # [montecarlo] (read by _read_montecarlo, drawn by formation_jax._campaigns.dispersion): sample count, seed,
+    # keep-out radius and 1-sigma dispersions
     "montecarlo": {
         "samples": ("integer", 1000),
         "seed": ("integer", 0),
@@ -262,11 +290,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "form": ("integer", 1),
     },
 }
-TOP_LEVEL = ("orbit", "leader", "followers", "perturbations", "simulation", "control", "tuning")
-EXTRA_SECTIONS: dict[str, Any] = {}
-"""Further top-level tables, registered by the modules that bring them: ``name -> parse(ctx, table, data)``
-returning the value of the Scenario field ``name`` (e.g. ``montecarlo``). Register at import of the module
-and document the keys like the rest."""
+TOP_LEVEL = ("orbit", "leader", "followers", "perturbations", "simulation", "control", "tuning", "montecarlo")
+"""Every top-level table of a scenario file: one static list (each read below, each key in :data:`SCHEMA`)."""
 
 SEED_SCENARIO = "seed_scenario.toml"
 
@@ -446,7 +471,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     ctx = _Ctx(source)
     if not isinstance(data, dict):
         raise ctx.fail("<top>", "expected a table")
-    known = set(TOP_LEVEL) | set(EXTRA_SECTIONS)
+    known = set(TOP_LEVEL)
     for k in data:
         if k not in known:
             raise ctx.fail(_key(k), f"unknown section (known sections: {', '.join(sorted(known))})")
@@ -614,9 +639,35 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     if tuning is not None and control is None:
         raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with control.kind = "pd" or '
                                  '"passivity" (the default kind is "none")')
-    extras = {name: parse(ctx, data[name], data) for name, parse in EXTRA_SECTIONS.items() if name in data}
+    montecarlo = _read_montecarlo(ctx, data["montecarlo"]) if "montecarlo" in data else None
     return Scenario(orbit, leader, followers, perturbations, simulation, control=control, tuning=tuning,
-                    **extras)
+                    montecarlo=montecarlo)
+
+
+def _read_montecarlo(ctx: _Ctx, table) -> MonteCarlo:
+    """Build :class:`MonteCarlo` from the ``[montecarlo]`` table.
+
+    Raises:
+        ScenarioError: an unknown key, a wrong type, ``samples < 1``, a seed outside ``[0, 2**63)``, a negative
+            sigma or keep-out radius; the message names the file and the key.
+    """
+    m = _read_table(ctx, "montecarlo", table, "montecarlo")
+    if m["samples"] < 1:
+        raise ctx.fail("montecarlo.samples", f"must be >= 1, got {m['samples']}")
+    if not 0 <= m["seed"] < SEED_MAX:
+        raise ctx.fail("montecarlo.seed", f"must be an integer in [0, 2**63), got {m['seed']}")
+    keep_out = m["keep_out_radius_m"]
+    if keep_out is not None:
+        keep_out = _positive(ctx, "montecarlo.keep_out_radius_m", keep_out, strict=False)
+    dt = _read_table(ctx, "montecarlo.dispersion", m["dispersion"] or {}, "montecarlo.dispersion")
+    for key, value in dt.items():
+        for i, x in enumerate(value if isinstance(value, list) else [value]):
+            name = f"montecarlo.dispersion.{key}" + (f"[{i}]" if isinstance(value, list) else "")
+            _positive(ctx, name, x, strict=False)
+    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    dispersion = Dispersion(**{k: f64(v) for k, v in dt.items()})
+    return MonteCarlo(dispersion=dispersion, keep_out_radius_m=None if keep_out is None else f64(keep_out),
+                      samples=m["samples"], seed=m["seed"])
 
 
 def _relative_state_from_roe_m(ctx: _Ctx, key: str, roe_m: list[float], orbit: Orbit, leader: Leader,

@@ -100,3 +100,46 @@ def test_liouville_determinant_is_one_without_drag():
     # the relative motion without drag is divergence-free in (p, v) (the velocity terms are skew), so det = 1
     phi = fj.state_transition_matrix(scenario([([300.0, -500.0, 100.0], [0.1, 0.0, 0.05])], j2=True))
     np.testing.assert_allclose(np.linalg.det(np.asarray(phi[0])), 1.0, rtol=0, atol=1e-8)
+
+
+def test_twelve_by_twelve_with_the_attitude():
+    # translation and rotation: with gravity gradient on, the attitude blocks are the finite differences of the
+    # attitude error and rate; without any coupling term the translation does not depend on the attitude
+    import equinox as eqx
+
+    from formation_jax._solve.stm import _attitude_error, _perturbed_attitude
+
+    base = scenario([([30.0, -50.0, 10.0], [0.01, 0.0, -0.02])], a_km=6878.0, e=0.05, duration=600.0,
+                    gravity_gradient=True)
+    base = eqx.tree_at(lambda s: (s.followers.attitude, s.followers.angular_velocity_rad_s), base,
+                       (jnp.array([[0.9, 0.1, -0.3, 0.2]]) / jnp.linalg.norm(jnp.array([0.9, 0.1, -0.3, 0.2])),
+                        jnp.array([[0.01, -0.02, 0.005]])))
+    phi = np.asarray(fj.state_transition_matrix(base, attitude=True))[0]
+    assert phi.shape == (12, 12)
+    np.testing.assert_allclose(phi[:6, :6], np.asarray(fj.state_transition_matrix(base))[0], rtol=1e-10,
+                               atol=1e-12)
+    # the rotation does not move the centre of mass: no rotation -> translation coupling
+    np.testing.assert_allclose(phi[:6, 6:], 0.0, atol=1e-12)
+    import dataclasses
+
+    sim = dataclasses.replace(base.simulation, output_step_s=base.simulation.duration_s, num_outputs=2)
+    b2 = eqx.tree_at(lambda s: s.simulation, base, sim)
+    nominal = fj.simulate(b2)
+
+    def att_out(dtheta, dw):
+        s = eqx.tree_at(lambda s: (s.followers.attitude, s.followers.angular_velocity_rad_s), b2,
+                        (_perturbed_attitude(b2.followers.attitude, dtheta[None]),
+                         b2.followers.angular_velocity_rad_s + dw[None]))
+        tr = fj.simulate(s)
+        return np.concatenate([np.asarray(_attitude_error(nominal.q[-1], tr.q[-1]))[0], np.asarray(tr.w[-1, 0])])
+
+    steps = [1e-5] * 3 + [1e-7] * 3  # rad, rad/s (a rate error grows into an angle over the 600 s)
+    fd = np.zeros((6, 6))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = steps[j]
+        plus = att_out(jnp.asarray(d[:3]), jnp.asarray(d[3:]))
+        minus = att_out(jnp.asarray(-d[:3]), jnp.asarray(-d[3:]))
+        fd[:, j] = (plus - minus) / (2 * steps[j])
+    assert rel_frobenius(phi[6:, 6:], fd) < 1e-6
+    assert rel_frobenius(phi[6:, 6:], np.eye(6)) > 1e-2  # 600 s of tumbling: far from the identity

@@ -28,38 +28,15 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from .. import _scenario
 from .._math.quaternion import quat_from_rotation_vector, quat_multiply
-from .._scenario import Scenario, _Ctx, _positive, _read_table
-
-SEED_MAX = 2**63
-"""Seeds are integers in ``[0, SEED_MAX)``."""
+from .._scenario import SEED_MAX as SEED_MAX  # noqa: F401  (read from here before the types moved)
+from .._scenario import Dispersion as Dispersion  # the [montecarlo] types are the scenario's; re-exported
+from .._scenario import MonteCarlo as MonteCarlo
+from .._scenario import Scenario
 
 # the fold_in number of each dispersed quantity (never renumber: it would change every draw)
 _POSITION, _VELOCITY, _ATTITUDE, _ANGULAR_VELOCITY, _DRAG_COEFFICIENT, _MASS, _INERTIA, _LEADER_DRAG_AREA = range(8)
 _MASS_FLOOR = 1e-3
-
-
-class Dispersion(eqx.Module):
-    """1-sigma dispersions of ``[montecarlo.dispersion]`` (zero: not dispersed); see the module docstring."""
-
-    position_m: Float[Array, 3]
-    velocity_m_s: Float[Array, 3]
-    attitude_rad: Float[Array, ""]
-    angular_velocity_rad_s: Float[Array, ""]
-    drag_coefficient: Float[Array, ""]
-    mass_fraction: Float[Array, ""]
-    inertia_fraction: Float[Array, ""]
-    leader_drag_area_fraction: Float[Array, ""]
-
-
-class MonteCarlo(eqx.Module):
-    """The ``[montecarlo]`` section: sample count and seed (static), keep-out radius, dispersions."""
-
-    dispersion: Dispersion
-    keep_out_radius_m: Float[Array, ""] | None = None
-    samples: int = eqx.field(static=True, default=1000)
-    seed: int = eqx.field(static=True, default=0)
 
 
 class DrawnInputs(eqx.Module):
@@ -129,37 +106,3 @@ def with_inputs(scenario: Scenario, inputs: DrawnInputs) -> Scenario:
         (inputs.position_m, inputs.velocity_m_s, inputs.attitude, inputs.angular_velocity_rad_s, inputs.mass_kg,
          inputs.inertia_kg_m2, inputs.drag_coefficient, inputs.leader_drag_area_m2),
     )
-
-
-# ----------------------------------------------------------------------------------------------
-# The [montecarlo] section of a scenario file (schema: _scenario.SCHEMA["montecarlo"], ["montecarlo.dispersion"])
-
-
-def parse(ctx: _Ctx, table, data) -> MonteCarlo:
-    """Build :class:`MonteCarlo` from the ``[montecarlo]`` table (registered in ``_scenario.EXTRA_SECTIONS``).
-
-    Raises:
-        ScenarioError: an unknown key, a wrong type, ``samples < 1``, a seed outside ``[0, 2**63)``, a negative
-            sigma or keep-out radius; the message names the file and the key.
-    """
-    del data
-    m = _read_table(ctx, "montecarlo", table, "montecarlo")
-    if m["samples"] < 1:
-        raise ctx.fail("montecarlo.samples", f"must be >= 1, got {m['samples']}")
-    if not 0 <= m["seed"] < SEED_MAX:
-        raise ctx.fail("montecarlo.seed", f"must be an integer in [0, 2**63), got {m['seed']}")
-    keep_out = m["keep_out_radius_m"]
-    if keep_out is not None:
-        keep_out = _positive(ctx, "montecarlo.keep_out_radius_m", keep_out, strict=False)
-    dt = _read_table(ctx, "montecarlo.dispersion", m["dispersion"] or {}, "montecarlo.dispersion")
-    for key, value in dt.items():
-        for i, x in enumerate(value if isinstance(value, list) else [value]):
-            name = f"montecarlo.dispersion.{key}" + (f"[{i}]" if isinstance(value, list) else "")
-            _positive(ctx, name, x, strict=False)
-    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
-    dispersion = Dispersion(**{k: f64(v) for k, v in dt.items()})
-    return MonteCarlo(dispersion=dispersion, keep_out_radius_m=None if keep_out is None else f64(keep_out),
-                      samples=m["samples"], seed=m["seed"])
-
-
-_scenario.EXTRA_SECTIONS["montecarlo"] = parse

@@ -219,10 +219,11 @@ def main(argv: list[str] | None = None) -> int:
     from .._cache import checks_without_callbacks, enable_compilation_cache
     from .._scenario import ScenarioError
 
-    if not getattr(args, "no_cache", False):
+    # the cache, and (only with it: its one purpose) equinox's checks without host callbacks in the two commands
+    # that read every failure from the results
+    if not getattr(args, "no_cache", False) and enable_compilation_cache() is not None:
         if args.command in ("simulate", "montecarlo"):
             checks_without_callbacks()
-        enable_compilation_cache()
 
     try:
         if args.command == "simulate":

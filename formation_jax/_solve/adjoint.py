@@ -156,6 +156,8 @@ def _dense_solve(vector_field, y0, args, t1, saveat, solver, rtol, atol, max_ste
                          f"DiscreteAdjoint: the differentiated solve did not finish within {cap} steps (or failed); "
                          f"DiscreteAdjoint(max_steps={max_steps[1]}) stores at most that many, the solve may take "
                          f"{max_steps[0]}: raise the smaller one")
+        # with EQX_ON_ERROR=nan the check returns the integer's largest value: keep the backward loop bounded
+        n = jnp.minimum(n, cap)
     return sol, unravel, n
 
 
