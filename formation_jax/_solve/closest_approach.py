@@ -196,6 +196,8 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
 def trajectory_fields(sol, n: int) -> dict:
     """The closest-approach fields of :class:`formation_jax.Trajectory` from a solve made with
     ``integrate(..., separation=...)``."""
+    if sol.solver_state is None:
+        return {}
     d, t, d_ff, t_ff = separation_matrices(sol.solver_state[1], n)
     return dict(min_separation_m=d, min_separation_t_s=t, min_follower_separation_m=d_ff,
                 min_follower_separation_t_s=t_ff)
@@ -204,15 +206,16 @@ def trajectory_fields(sol, n: int) -> dict:
 def wrap(solver, separation, n: int, *, linear: bool = True, between_followers: bool = True,
          group: int | None = None, adjoint=None) -> ClosestApproachSolver:
     """``solver`` (default: the package's) wrapped to track the closest approach of the pairs of
-    :func:`pair_indices`. ``adjoint``: the solve's (None: ``RecursiveCheckpointAdjoint``); diffrax's
-    ``ForwardMode`` and ``RecursiveCheckpointAdjoint`` give a Runge-Kutta solver without a ``scan_kind`` the stage
-    loop they can differentiate ("lax", "bounded"), which they cannot do through the wrapper: done here."""
+    :func:`pair_indices`. ``adjoint``: the solve's (None: ``RecursiveCheckpointAdjoint``). diffrax's
+    ``ForwardMode`` and ``DirectAdjoint`` give a Runge-Kutta solver without a ``scan_kind`` the stage loop they can
+    differentiate ("lax", "bounded"), which they cannot do through the wrapper: done here, for exactly those two
+    (``RecursiveCheckpointAdjoint`` keeps the solver's own; giving it "bounded" changes its gradients at the
+    tolerance level, 2e-8 relative on the gradient tests)."""
     from .ode import DEFAULT_SOLVER
 
     solver = DEFAULT_SOLVER() if solver is None else solver
     if isinstance(solver, diffrax.AbstractRungeKutta) and solver.scan_kind is None:
-        kind = {diffrax.ForwardMode: "lax", diffrax.RecursiveCheckpointAdjoint: "bounded"}.get(
-            diffrax.RecursiveCheckpointAdjoint if adjoint is None else type(adjoint))
+        kind = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}.get(type(adjoint))
         if kind is not None:
             solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
     a, b = pair_indices(n, between_followers=between_followers, group=group)
