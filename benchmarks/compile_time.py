@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(HERE))
     from montecarlo import machine_info
 
-    out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    out = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
            "machine": machine_info(), "rows": rows, "table": lines}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))

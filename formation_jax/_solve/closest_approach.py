@@ -134,7 +134,7 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
     # ---- the pair states
 
     def _pair_state(self, y) -> Float[Array, "P 6"]:
-        """$[\Delta p, \Delta v]$ of every pair from one state."""
+        r"""$[\Delta p, \Delta v]$ of every pair from one state."""
         pos, vel = self.separation(y)
         x = jnp.concatenate([pos, vel], axis=-1)
         n = x.shape[0]
