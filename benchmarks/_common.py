@@ -1,9 +1,11 @@
 """Helpers shared by the benchmark scripts: package versions, the git commit and the usable CPU count, for the
-machine record each script writes into its JSON."""
+machine record each script writes into its JSON, and writing that JSON."""
 
 from __future__ import annotations
 
+import datetime
 import importlib.metadata
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -34,3 +36,12 @@ def usable_cpu_count() -> int | None:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return None
+
+
+def write_results(path, payload: dict) -> None:
+    """Write ``payload`` with the UTC time of writing as ``date`` to the JSON file ``path`` (folders created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), **payload}
+    path.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {path}")

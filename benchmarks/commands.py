@@ -26,9 +26,7 @@ Results: ``benchmarks/results/commands.json`` (``--out``).
 from __future__ import annotations
 
 import argparse
-import datetime
 import hashlib
-import json
 import os
 import statistics
 import subprocess
@@ -117,6 +115,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    from _common import write_results
     from montecarlo import machine_info, scipy_baseline
 
     info = machine_info()
@@ -139,11 +138,8 @@ def main(argv=None) -> int:
         lines.append(f"{r['command']:<46} {r['cold_s']:>9.2f} {r['warm_s']:>9.2f} {r['scipy_s_extrapolated']:>10.1f} "
                      f"{r['speedup_cold']:>7.0f} {r['speedup_warm']:>7.0f} {str(r['identical_files']):>9}")
     print("\n".join(lines))
-    out = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "machine": info,
-           "import_floor_s": floor, "simulate": sim, "scipy": base, "montecarlo": mc, "table": lines}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.out}")
+    write_results(args.out, {"machine": info, "import_floor_s": floor, "simulate": sim, "scipy": base,
+                             "montecarlo": mc, "table": lines})
     return 0
 
 

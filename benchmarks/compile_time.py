@@ -23,7 +23,6 @@ Results: ``benchmarks/results/compile_time.json`` (``--out``).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import subprocess
@@ -72,8 +71,6 @@ def child(name: str) -> dict:
         fn = jax.grad(lambda kp: fj.tracking_cost(eqx.tree_at(lambda s: s.control.kp, tsc, kp)))
         args = (tsc.control.kp,)
     elif name == "monte carlo chunk":
-        from formation_jax._campaigns import montecarlo as mc
-
         s = fj.scenario_from_dict({"simulation": {"duration_s": 3000.0, "rtol": 1e-8, "atol": 1e-8},
                                    "followers": [{}], "montecarlo": {"samples": 512, "dispersion": {
                                        "position_m": [1.0, 1.0, 1.0]}}})
@@ -83,7 +80,6 @@ def child(name: str) -> dict:
         t0 = time.perf_counter()
         fj.monte_carlo(s, chunk=512, progress=False, devices=jax.devices()[:1])
         run = time.perf_counter() - t0
-        del mc
         return {"program": name, "trace_s": None, "compile_s": None, "first_call_s": first, "run_s": run}
     else:
         raise ValueError(name)
@@ -123,13 +119,10 @@ def main(argv=None) -> int:
                      f"{r['run_s']:>9.3f}")
     print("\n".join(lines))
     sys.path.insert(0, str(HERE))
+    from _common import write_results
     from montecarlo import machine_info
 
-    out = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-           "machine": machine_info(), "rows": rows, "table": lines}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.out}")
+    write_results(args.out, {"machine": machine_info(), "rows": rows, "table": lines})
     return 0
 
 

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .closest_approach import wrap
+from .closest_approach import of_solution, wrap
 from .ode import DEFAULT_SOLVER, solve_ode
 
 
@@ -259,7 +259,7 @@ def _tracking(solver, separation, unravel=None):
 
 
 def _closest(sol, separation):
-    return None if separation is None else sol.solver_state[1]
+    return None if separation is None else of_solution(sol)
 
 
 @eqx.filter_custom_vjp

@@ -193,12 +193,18 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
         return y1, y_error, dense_info, (inner, ca), result
 
 
+def of_solution(sol) -> ClosestApproach:
+    """The pair minima of a solve made with the wrapped solver and ``SaveAt(solver_state=True)`` (the second half
+    of its final solver state)."""
+    return sol.solver_state[1]
+
+
 def trajectory_fields(sol, n: int) -> dict:
     """The closest-approach fields of :class:`formation_jax.Trajectory` from a solve made with
     ``integrate(..., separation=...)``."""
     if sol.solver_state is None:
         return {}
-    d, t, d_ff, t_ff = separation_matrices(sol.solver_state[1], n)
+    d, t, d_ff, t_ff = separation_matrices(of_solution(sol), n)
     return dict(min_separation_m=d, min_separation_t_s=t, min_follower_separation_m=d_ff,
                 min_follower_separation_t_s=t_ff)
 

@@ -14,7 +14,8 @@ from jax.flatten_util import ravel_pytree
 
 from .._scenario import Scenario
 from .adjoint import DiscreteAdjoint, saved_states
-from .closest_approach import ClosestApproach, wrap
+from .closest_approach import of_solution as closest_approach  # noqa: F401  (read by Monte Carlo)
+from .closest_approach import wrap
 from .ode import solve_ode
 
 
@@ -66,8 +67,3 @@ def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjo
 
 def _saveat(ts, solver_state: bool) -> diffrax.SaveAt:
     return diffrax.SaveAt(t1=ts is None, ts=ts, solver_state=solver_state)
-
-
-def closest_approach(sol) -> ClosestApproach:
-    """The pair minima of a solve made with ``integrate(..., separation=...)`` (the wrapped solver's state)."""
-    return sol.solver_state[1]
