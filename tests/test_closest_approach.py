@@ -139,7 +139,7 @@ def test_perturbed_leader_against_a_fine_grid():
 def test_monte_carlo_min_separation_and_keep_out():
     sc = flyby(extra={"montecarlo": {"samples": 4, "seed": 1, "keep_out_radius_m": 2.9,
                                      "dispersion": {"position_m": [0.05, 0.05, 0.05]}}})
-    res = {"independent": fj.monte_carlo(sc, chunk=4, progress=False),
+    res = {"independent": fj.monte_carlo(sc, chunk=4, progress=False, stepping="independent"),
            "shared": fj.monte_carlo(sc, chunk=4, progress=False, stepping="shared", group=4)}
     for k in range(4):
         p = jnp.asarray(res["independent"].initial_position_m[k])

@@ -2,8 +2,8 @@
 devices, checkpoints and resume, the [montecarlo] section's errors and the montecarlo command.
 
 One scenario structure (two followers, 600 s, rtol = atol = 1e-8) and one chunk size (8 per device) throughout, so
-the independent-stepping batch compiles once for the module; the dispersion values are array leaves and do not
-recompile.
+each stepping's batch compiles once for the module (the default, ``stepping="auto"``, is shared stepping in one
+group of 8 here; ``ind10`` is the independent one); the dispersion values are array leaves and do not recompile.
 
 Bit-for-bit claims are made only where the same compiled program solves the sample (the contract in
 ``formation_jax._campaigns.montecarlo``: the same call, another sample count, a resumed campaign). Everything else (a
@@ -80,10 +80,15 @@ def mc20(sc):
 
 
 @pytest.fixture(scope="module")
+def ind10(sc):
+    return fj.monte_carlo(sc, chunk=CHUNK, progress=False, stepping="independent")
+
+
+@pytest.fixture(scope="module")
 def bad():
     """Radial position 1-sigma 1000 km: followers drawn below -250 km start inside the Earth."""
     s = scenario(position_m=[1e6, 0.0, 0.0])
-    return s, fj.monte_carlo(s, samples=CHUNK, chunk=CHUNK, progress=False)
+    return s, fj.monte_carlo(s, samples=CHUNK, chunk=CHUNK, progress=False, stepping="independent")
 
 
 @eqx.filter_jit
@@ -118,15 +123,21 @@ def test_shapes_and_documented_fields(mc10):
     for name, shape in shapes.items():
         assert getattr(mc10, name).shape == shape, name
     assert mc10.failures == 0 and mc10.seed == 3 and mc10.keep_out_radius_m == 9.5
+    assert (mc10.stepping, mc10.group) == ("shared", CHUNK)  # the default for this scenario, one group per chunk
     assert_marked(mc10)
     np.testing.assert_allclose(mc10.t, 60.0 * np.arange(T))
 
 
-def test_sample_k_is_the_same_whatever_the_sample_count(mc10, mc20):
-    # fold_in(key(seed), k): the first 10 of 20 samples are the 10 samples, bit for bit (inputs and outputs)
+@pytest.mark.parametrize("stepping", ["auto", "independent"])
+def test_sample_k_is_the_same_whatever_the_sample_count(sc, mc10, mc20, ind10, stepping):
+    # fold_in(key(seed), k) and groups fixed by the index: the first 10 of 20 samples are the 10 samples, bit for
+    # bit (inputs and outputs), in either stepping
+    few = mc10 if stepping == "auto" else ind10
+    many = mc20 if stepping == "auto" else fj.monte_carlo(sc, samples=20, chunk=CHUNK, progress=False,
+                                                          stepping=stepping)
     for name in PER_SAMPLE:
-        np.testing.assert_array_equal(getattr(mc10, name), getattr(mc20, name)[:10], err_msg=name)
-    assert not np.array_equal(mc20.final_position_m[:10], mc20.final_position_m[10:])
+        np.testing.assert_array_equal(getattr(few, name), getattr(many, name)[:10], err_msg=name)
+    assert not np.array_equal(many.final_position_m[:10], many.final_position_m[10:])
 
 
 def test_seed_changes_the_draws(sc, mc10):
@@ -183,7 +194,9 @@ def test_drag_coefficient_clipped_and_zero_dispersion_is_nominal(sc):
 
 
 @pytest.mark.parametrize("k", [0, 7])
-def test_resimulating_a_sample_reproduces_its_final_state(sc, mc10, k):
+def test_resimulating_a_sample_reproduces_its_final_state(sc, ind10, mc10, k):
+    # independent stepping: the sample's own steps, so equal to rounding; the default (shared): to the tolerance
+    shared, mc10 = mc10, ind10
     member = mc10.member_scenario(sc, k)
     np.testing.assert_array_equal(member.followers.position_m, mc10.initial_position_m[k])
     np.testing.assert_array_equal(member.perturbations.drag_coefficient, mc10.drag_coefficient[k])
@@ -193,6 +206,8 @@ def test_resimulating_a_sample_reproduces_its_final_state(sc, mc10, k):
     np.testing.assert_allclose(tr.q[-1], mc10.final_attitude[k], **ROUNDING)
     np.testing.assert_allclose(tr.w[-1], mc10.final_angular_velocity_rad_s[k], rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(tr.min_separation_m, mc10.min_separation_m[k], **ROUNDING)
+    np.testing.assert_allclose(tr.p[-1], shared.final_position_m[k], rtol=0, atol=1e-4)
+    assert not np.allclose(tr.p[-1], shared.final_position_m[k], **ROUNDING)  # another step sequence
 
 
 def test_statistics_over_samples(sc, mc10):
@@ -234,9 +249,32 @@ def test_a_bad_sample_is_reported_and_the_others_are_unchanged(sc, bad):
 # Shared stepping
 
 
-def test_shared_stepping_agrees_to_tolerance(sc, mc10, bad):
+def test_the_default_stepping_is_decided_by_the_scenario():
+    from formation_jax._campaigns.montecarlo import resolve_stepping
+
+    def with_(**simulation_or_perturbations):
+        data = copy.deepcopy(BASE)
+        for table, kw in simulation_or_perturbations.items():
+            data.setdefault(table, {}).update(kw)
+        return fj.scenario_from_dict(data)
+
+    assert resolve_stepping(with_()) == "shared"
+    assert resolve_stepping(with_(perturbations={"j2": True, "drag": True})) == "shared"
+    assert resolve_stepping(with_(simulation={"model": "absolute"})) == "independent"
+    assert resolve_stepping(with_(simulation={"model": "relative-eci"})) == "independent"
+    assert resolve_stepping(with_(perturbations={"leader": True})) == "independent"
+    for stepping in ("independent", "shared"):
+        assert resolve_stepping(with_(), stepping) == stepping
+    with pytest.raises(ValueError, match="perturbations.leader"):
+        resolve_stepping(with_(perturbations={"leader": True}), "shared")
+
+
+def test_shared_stepping_agrees_to_tolerance(sc, mc10, ind10, bad):
     sh = fj.monte_carlo(sc, chunk=CHUNK, progress=False, stepping="shared", group=CHUNK)
     assert sh.group == CHUNK and "groups of 8" in sh.summary()
+    for name in PER_SAMPLE:  # the default here: the same program
+        np.testing.assert_array_equal(getattr(sh, name), getattr(mc10, name))
+    mc10 = ind10
     for name in PER_SAMPLE[:7]:
         np.testing.assert_array_equal(getattr(sh, name), getattr(mc10, name))
     assert sh.failures == 0
@@ -336,7 +374,7 @@ def test_an_interrupted_campaign_resumes_to_the_same_result(sc, mc20, tmp_path, 
         np.testing.assert_array_equal(getattr(third, name), getattr(mc20, name))
 
 
-@pytest.mark.parametrize("change", [{"seed": 4}, {"max_steps": 2048}, {"stepping": "shared", "group": CHUNK},
+@pytest.mark.parametrize("change", [{"seed": 4}, {"max_steps": 2048}, {"stepping": "independent"},
                                     {"scenario": True}])
 def test_a_changed_campaign_does_not_resume_silently(sc, mc20, tmp_path, monkeypatch, change):
     ck = tmp_path / "ck"
@@ -490,8 +528,13 @@ def test_monte_carlo_argument_errors(sc):
         fj.monte_carlo(sc, chunk=0)
     with pytest.raises(ValueError, match="group"):
         fj.monte_carlo(sc, stepping="shared", group=0)
-    with pytest.raises(ValueError, match="group"):
-        fj.monte_carlo(sc, group=4)
+    with pytest.raises(ValueError, match="group is for shared stepping only"):
+        fj.monte_carlo(sc, stepping="independent", group=4)
+    absolute = fj.scenario_from_dict({**BASE, "simulation": {**BASE["simulation"], "model": "absolute"}})
+    with pytest.raises(ValueError, match='simulation.model = "absolute" needs stepping="independent"'):
+        fj.monte_carlo(absolute, stepping="shared")
+    with pytest.raises(ValueError, match=r'stepping="auto" is "independent" here: stepping="shared" integrates'):
+        fj.monte_carlo(absolute, group=4)
     with pytest.raises(ValueError, match="samples"):
         fj.monte_carlo(sc, samples=0)
 
@@ -544,7 +587,7 @@ def test_command_errors_are_one_line(scenario_file, tmp_path, capsys):
     assert main(["montecarlo", str(scenario_file), "--out", str(tmp_path / "x.npz"), "--samples", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "formation-jax: error: --samples must be >= 1, got 0"
-    for extra, message in ((["--group", "4"], "--group needs --stepping shared"),
+    for extra, message in ((["--stepping", "independent", "--group", "4"], "--group needs shared stepping"),
                            (["--stepping", "shared", "--group", "0"], "--group must be >= 1, got 0")):
         assert main(["montecarlo", str(scenario_file), "--out", str(tmp_path / "x.npz"), *extra]) == 2
         assert capsys.readouterr().err.strip() == f"formation-jax: error: {message}"

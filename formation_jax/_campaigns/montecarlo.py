@@ -8,9 +8,11 @@ sharded over every device with ``jax.shard_map`` on a 1-D mesh (axis ``"samples"
 solves its own slice of sample indices, so the same code runs on one CPU, several GPUs, or several hosts after
 ``jax.distributed.initialize()``.
 
-Two ways for the batch to meet the solver (``stepping``):
+Two ways for the batch to meet the solver (``stepping``); the default, ``"auto"``, is decided by the scenario alone
+(:func:`resolve_stepping`: ``"shared"`` for the relative model with a Keplerian leader, else ``"independent"``), never
+by the sample count, so sample k's result does not depend on how many samples the campaign has:
 
-- ``"independent"`` (default): ``jax.vmap`` of ``simulate(..., throw=False)``; every sample keeps its own
+- ``"independent"``: ``jax.vmap`` of ``simulate(..., throw=False)``; every sample keeps its own
   adaptive step sequence, exactly the steps it takes alone. A failing sample does not change the others at all,
   but it keeps the chunk's loop running until it stops (at the latest after ``max_steps`` steps).
 - ``"shared"``: samples are taken in fixed **groups** of ``group`` consecutive indices (samples
@@ -51,9 +53,9 @@ host holds the campaign's per-sample arrays, :func:`host_bytes_per_sample` bytes
 for n followers and T output times (T n for the position errors kept for the percentiles), 2.6 kB for 2 followers
 and 126 outputs, so 2.6 GB for 1e6 samples; a checkpoint holds the same on disk.
 
-Minimum separation and the Earth-surface check use the saved output grid (``simulation.output_step_s``), not the
-solver's internal steps: a close approach shorter than the output step can be missed; use a finer output step to
-resolve it.
+The minimum separation is the continuous-time closest approach, searched in every solver step's interpolant
+(:mod:`formation_jax._solve.closest_approach`); the Earth-surface check uses the saved output grid
+(``simulation.output_step_s``).
 """
 
 from __future__ import annotations
@@ -89,7 +91,7 @@ STATUS_NONFINITE = 100
 """Status of a sample whose solve reported success but whose outputs are not all finite."""
 STATUS_BELOW_SURFACE = 101
 """Status of a sample with a follower below the Earth's surface at an output time."""
-STEPPING = ("independent", "shared")
+STEPPING = ("auto", "independent", "shared")
 DEFAULT_CHUNK = 512
 """Samples per device in one compiled batch."""
 DEFAULT_GROUP = 512
@@ -438,20 +440,49 @@ def _statistics(err: np.ndarray, ok: np.ndarray) -> dict[str, np.ndarray]:
     return {"mean": e.mean(axis=0), "std": e.std(axis=0), "p5": p5, "p50": p50, "p95": p95}
 
 
+def shared_stepping_refusal(scenario: Scenario) -> str | None:
+    """Why ``stepping="shared"`` cannot solve ``scenario`` (``None`` when it can): a group is one formation of the
+    relative model (seed 002 eqs. 30-31) around one undispersed leader."""
+    if scenario.simulation.model != "relative":
+        return (f'stepping="shared" integrates the relative model; simulation.model = '
+                f'"{scenario.simulation.model}" needs stepping="independent"')
+    if scenario.perturbations.perturbs_leader:
+        return ('stepping="shared" integrates one leader for a whole group of samples; with perturbations.leader '
+                "each sample's leader has its own drag (use stepping=\"independent\")")
+    return None
+
+
+def resolve_stepping(scenario: Scenario, stepping: str = "auto") -> str:
+    """The stepping a campaign of ``scenario`` uses: ``"auto"`` is ``"shared"`` (about 3 times faster per sample,
+    ``benchmarks/montecarlo.py``) wherever the scenario allows it (:func:`shared_stepping_refusal`), else
+    ``"independent"``. Decided by the scenario alone, never by the sample count.
+
+    Raises:
+        ValueError: an unknown ``stepping``, or ``"shared"`` for a scenario it cannot solve.
+    """
+    if stepping not in STEPPING:
+        raise ValueError(f"stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
+    refusal = shared_stepping_refusal(scenario)
+    if stepping == "auto":
+        return "independent" if refusal else "shared"
+    if stepping == "shared" and refusal:
+        raise ValueError(refusal)
+    return stepping
+
+
 def _chunk_layout(samples: int, chunk: int | None, stepping: str, group: int | None, n_devices: int):
     """(samples per device per chunk, group, chunks): fixed by ``chunk``, ``stepping`` and ``group`` alone, so
     that every sample is solved by the same per-device program at the same position whatever the sample count and
-    the device count (the reproducibility contract, module docstring)."""
+    the device count (the reproducibility contract, module docstring). The default group is
+    :data:`DEFAULT_GROUP`, or the chunk when that is smaller."""
     per_device = DEFAULT_CHUNK if chunk is None else int(chunk)
     if per_device < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
     if stepping == "shared":
-        group = DEFAULT_GROUP if group is None else int(group)
+        group = min(DEFAULT_GROUP, per_device) if group is None else int(group)
         if group < 1:
             raise ValueError(f"group must be >= 1, got {group}")
         per_device = -(-per_device // group) * group
-    elif group is not None:
-        raise ValueError('group is for stepping="shared" only')
     else:
         group = 0
     return per_device, group, -(-samples // (per_device * n_devices))
@@ -470,7 +501,7 @@ def host_bytes_per_sample(result: MonteCarloResult) -> int:
 
 
 def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | None = None,
-                chunk: int | None = None, progress: bool = True, stepping: str = "independent",
+                chunk: int | None = None, progress: bool = True, stepping: str = "auto",
                 group: int | None = None,
                 solver: diffrax.AbstractSolver | None = None, max_steps: int | None = None,
                 montecarlo: MonteCarlo | None = None, devices: Any = None,
@@ -492,10 +523,11 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
             ``samples``: a smaller campaign still solves one whole chunk and keeps its first samples). Device memory
             holds at most two chunks (one solving, the next queued); one compilation per chunk size.
         progress: show a progress bar over the chunks (tqdm).
-        stepping: ``"independent"`` (default) or ``"shared"`` (module docstring).
-        group: with ``stepping="shared"``, samples per shared step sequence (default :data:`DEFAULT_GROUP`, 512);
-            the chunk is rounded up to whole groups. Sample k's result depends on ``group`` (at the tolerance
-            level).
+        stepping: ``"auto"`` (default: ``"shared"`` wherever the scenario allows it, :func:`resolve_stepping`),
+            ``"independent"`` or ``"shared"`` (module docstring). The result's ``stepping`` is the one used.
+        group: with shared stepping, samples per shared step sequence (default :data:`DEFAULT_GROUP`, 512, or the
+            chunk if smaller); the chunk is rounded up to whole groups. Sample k's result depends on ``group`` (at
+            the tolerance level).
         solver: a diffrax solver; default ``diffrax.Tsit5()``.
         max_steps: solver step limit per sample; default ``simulation.max_steps``.
         montecarlo: a :class:`formation_jax.MonteCarlo` overriding ``scenario.montecarlo``.
@@ -537,11 +569,11 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         raise ValueError(f"samples must be >= 1, got {samples}")
     if not 0 <= seed < 2**63:
         raise ValueError(f"seed must be an integer in [0, 2**63), got {seed}")
-    if stepping not in STEPPING:
-        raise ValueError(f"stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
-    if stepping == "shared" and scenario.perturbations.perturbs_leader:
-        raise ValueError('stepping="shared" integrates one leader for a whole group of samples; with '
-                         "perturbations.leader each sample's leader has its own drag (use stepping=\"independent\")")
+    asked = stepping
+    stepping = resolve_stepping(scenario, stepping)
+    if group is not None and stepping != "shared":
+        raise ValueError("group is for shared stepping only" + ("" if asked == stepping else
+                         f' (stepping="auto" is "independent" here: {shared_stepping_refusal(scenario)})'))
     devices = jax.devices() if devices is None else list(devices)
     per_device, group, n_chunks = _chunk_layout(samples, chunk, stepping, group, len(devices))
     chunk = per_device * len(devices)

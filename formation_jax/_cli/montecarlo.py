@@ -29,12 +29,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     mc.add_argument("--chunk", type=int, default=None,
                     help="samples per device in one compiled batch (default 512, whatever --samples); bounds device "
                          "memory")
-    mc.add_argument("--stepping", choices=("independent", "shared"), default="independent",
-                    help="independent: every sample keeps its own adaptive steps (default); shared: one step size "
-                         "per group of --group samples, error norm the maximum over them (about 3x faster, equal to "
-                         "tolerance)")
+    mc.add_argument("--stepping", choices=("auto", "independent", "shared"), default="auto",
+                    help="shared: one step size per group of --group samples, error norm the maximum over them "
+                         "(about 3x faster, equal to tolerance); independent: every sample keeps its own adaptive "
+                         "steps; auto (default): shared wherever the scenario allows it (the relative model with a "
+                         "Keplerian leader), else independent")
     mc.add_argument("--group", type=int, default=None,
-                    help="with --stepping shared: samples per shared step sequence (default 512)")
+                    help="with shared stepping: samples per shared step sequence (default 512, or --chunk if "
+                         "smaller)")
     mc.add_argument("--max-steps", type=int, default=None,
                     help="solver step limit per sample (default: the scenario's simulation.max_steps)")
     mc.add_argument("--checkpoint", default=None, metavar="DIR",
@@ -93,7 +95,7 @@ def run(args) -> int:
     import jax
 
     from .._campaigns.checkpoint import CheckpointMismatch, remove_checkpoint
-    from .._campaigns.montecarlo import monte_carlo
+    from .._campaigns.montecarlo import monte_carlo, resolve_stepping, shared_stepping_refusal
     from .._scenario import ScenarioError, load_scenario
     from .errors import CommandError
 
@@ -116,8 +118,13 @@ def run(args) -> int:
             raise CommandError(f"{flag} must be >= {low}, got {value}")
     if args.seed is not None and args.seed >= 2**63:
         raise CommandError(f"--seed must be < 2**63, got {args.seed}")
-    if args.group is not None and args.stepping != "shared":
-        raise CommandError("--group needs --stepping shared")
+    try:
+        stepping = resolve_stepping(scenario, args.stepping)
+    except ValueError as err:
+        raise CommandError(f"--stepping {args.stepping}: {err}") from None
+    if args.group is not None and stepping != "shared":
+        raise CommandError("--group needs shared stepping" + (
+            "" if args.stepping == "independent" else f" ({shared_stepping_refusal(scenario)})"))
     if args.no_checkpoint and (args.checkpoint is not None or args.restart):
         raise CommandError("--checkpoint and --restart need checkpoints (drop --no-checkpoint)")
     checkpoint = None
@@ -128,7 +135,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     try:
         result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
-                             progress=not args.no_progress, stepping=args.stepping, group=args.group,
+                             progress=not args.no_progress, stepping=stepping, group=args.group,
                              max_steps=args.max_steps, checkpoint=checkpoint, restart=args.restart,
                              keep_checkpoint=True)
     except CheckpointMismatch as err:
