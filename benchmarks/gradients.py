@@ -60,6 +60,7 @@ import numpy as np  # noqa: E402
 
 import formation_jax as fj  # noqa: E402
 from formation_jax._campaigns.tuning import with_gains  # noqa: E402
+from formation_jax._models.params import model_params  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
@@ -251,14 +252,14 @@ def time_pair(f_fwd, f_grad, sc, repeats: int, block: int = 3) -> tuple[dict, ob
 def solver_steps(sc: fj.Scenario) -> dict:
     """Steps of the solve that J integrates (the formation state plus the running cost)."""
     from formation_jax._campaigns.cost import cost_vector_field, cost_weights
-    from formation_jax._models.relative.dynamics import ModelParams, initial_state
+    from formation_jax._models.relative.dynamics import initial_state
     from formation_jax._solve.integrate import integrate
 
     @jax.jit
     def steps(s):
         w = cost_weights(s)
-        sol = integrate(s, cost_vector_field, (initial_state(s), jnp.zeros_like(w.horizon_s)),
-                        (ModelParams.from_scenario(s), s.control, w), t1=w.horizon_s, ts=None)
+        sol = integrate(s, cost_vector_field, (initial_state(s, model_params(s)), jnp.zeros_like(w.horizon_s)),
+                        (model_params(s), s.control, w), t1=w.horizon_s, ts=None)
         return sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
 
     acc, rej = steps(sc)
@@ -271,11 +272,12 @@ def vector_field_costs(sc: fj.Scenario, n: int = 20000) -> dict:
     ``lax.fori_loop`` of ``n`` evaluations whose state changes from one to the next (no dispatch overhead,
     nothing hoisted)."""
     from formation_jax._campaigns.cost import cost_vector_field, cost_weights
-    from formation_jax._models.relative.dynamics import ModelParams, initial_state
+    from formation_jax._models.relative.dynamics import initial_state
 
     w = cost_weights(sc)
-    y0 = (initial_state(sc), jnp.zeros_like(w.horizon_s))
-    fargs = (ModelParams.from_scenario(sc), sc.control, w)
+    prm = model_params(sc)
+    y0 = (initial_state(sc, prm), jnp.zeros_like(w.horizon_s))
+    fargs = (prm, sc.control, w)
 
     def evals(y, a):
         def body(i, y):

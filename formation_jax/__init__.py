@@ -34,6 +34,7 @@ from ._io.trajectory import read_csv as read_csv
 from ._math import quaternion
 from ._models.absolute import rigid_body
 from ._models.linear import namespace as linear
+from ._models.params import model_params as model_params
 from ._models.relative import namespace as relative
 from ._models.relative.dynamics import FormationState as FormationState
 from ._models.relative.dynamics import LeaderKinematics as LeaderKinematics
@@ -88,7 +89,7 @@ __all__ = [
     "AbstractController", "PDController", "PassivityController", "attitude_error", "LeaderKinematics",
     "leader_kinematics", "DiscreteAdjoint",
     # the formation vector field (also in fj.relative)
-    "FormationState", "ModelParams", "formation_vector_field", "initial_state",
+    "FormationState", "ModelParams", "model_params", "formation_vector_field", "initial_state",
     # namespaces
     "relative", "orbit", "quaternion", "perturbations", "rigid_body", "model_eci", "plots", "linear",
 ]

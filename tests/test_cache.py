@@ -1,6 +1,7 @@
-"""The persistent compilation cache (formation_jax._cache): the second run of a command compiles nothing the first
-one compiled, and writes the same bytes; a corrupt or unwritable cache directory gives the same results with a
-warning; the environment turns it off; fj.enable_compilation_cache in Python.
+"""The persistent compilation cache (formation_jax._cache) and the traced programs kept beside it
+(formation_jax._programs): the second run of a command traces and compiles nothing the first one did, and writes
+the same bytes, which are also those of a run without any cache; a corrupt or unwritable cache directory gives the
+same results with a warning; the environment turns it off; fj.enable_compilation_cache in Python.
 
 Each command runs in a subprocess with its own cache directory (the test process keeps the cache off: conftest)."""
 
@@ -41,32 +42,40 @@ def entries(cache):
     return sorted(p.name for p in cache.iterdir() if p.name.endswith("-cache")) if cache.exists() else []
 
 
+def programs(cache):
+    folder = cache / "programs"
+    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+
+
 @pytest.fixture(scope="module")
 def first(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cache")
     cache = tmp / "cache"
     csv, _ = run(tmp, cache)
-    return tmp, cache, csv, entries(cache)
+    return tmp, cache, csv, entries(cache), programs(cache)
 
 
 def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
-    tmp, cache, csv, before = first
-    # the simulation's own program is in the cache, not only small helpers
-    assert any(name.startswith("jit__solve-") for name in before), before
+    tmp, cache, csv, before, traced = first
+    # the simulation's own program is kept, traced and compiled, not only small helpers
+    assert len(traced) == 1 and traced[0].endswith(".exported"), traced  # no figures: the solve alone
+    assert (cache / "programs" / traced[0]).stat().st_size > 50_000  # the whole solve's StableHLO
+    assert any(name.startswith("jit_call-") for name in before), before  # its executable
     again, _ = run(tmp, cache)
     assert again == csv
     assert entries(cache) == before  # nothing new was compiled (a miss writes a new entry)
+    assert programs(cache) == traced  # nor traced
 
 
 def test_no_cache_and_off_give_the_same_bytes(first):
-    tmp, cache, csv, _ = first
-    assert run(tmp, cache, "--no-cache")[0] == csv
+    tmp, cache, csv, _, _ = first
+    assert run(tmp, cache, "--no-cache")[0] == csv  # the plain jitted program: the same bytes
     off = tmp / "off-cache"
     assert run(tmp, "off")[0] == csv and not off.exists()
 
 
 def test_unwritable_directory_warns_and_gives_the_same_bytes(first, tmp_path):
-    _, _, csv, _ = first
+    _, _, csv, _, _ = first
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     out, r = run(tmp_path, blocker / "cache")  # a directory below a regular file cannot be created
@@ -77,12 +86,52 @@ def test_unwritable_directory_warns_and_gives_the_same_bytes(first, tmp_path):
 def test_corrupt_entries_are_compiled_again(first):
     # last of the command tests: it corrupts the shared cache in place (JAX keys the entries by the directory too,
     # so a copy elsewhere would only miss)
-    tmp, cache, csv, before = first
+    tmp, cache, csv, before, traced = first
     for name in before:
         (cache / name).write_bytes(b"not an executable")
+    for name in traced:
+        (cache / "programs" / name).write_bytes(b"not a program")
     out, r = run(tmp, cache)
     assert out == csv
     assert "Error reading persistent compilation cache entry" in r.stderr  # JAX's warning, then a compile
+    assert "cannot be read" in r.stderr and "tracing it again" in r.stderr  # ours, then a trace
+    again, r = run(tmp, cache)  # the traced program was written again (JAX leaves its corrupt entries as they are)
+    assert again == csv and "cannot be read" not in r.stderr
+
+
+def test_a_program_that_cannot_be_keyed_or_exported_runs_plainly(tmp_path):
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from formation_jax._programs import cached_program, enable_program_cache
+
+    calls = []
+
+    @jax.jit
+    def f(x):
+        calls.append(1)  # once per trace
+        return {"y": 2.0 * x, "n": jnp.sum(x)}
+
+    g = cached_program(f, "test.f")
+    try:
+        assert enable_program_cache(tmp_path) == str(tmp_path / "programs")
+        out = g(np.arange(3.0))
+        np.testing.assert_array_equal(out["y"], [0.0, 2.0, 4.0])
+        assert len(list((tmp_path / "programs").iterdir())) == 1
+        g(np.arange(3.0))  # the kept program, in memory: no new trace, no new entry
+        assert len(calls) == 1 and len(list((tmp_path / "programs").iterdir())) == 1
+        h = cached_program(eqx.filter_jit(lambda x, fn: fn(x)), "test.h")
+        assert float(h(np.float64(2.0), lambda v: v + 1.0)) == 3.0  # a lambda: keyed by its address, so plain
+        assert len(list((tmp_path / "programs").iterdir())) == 1
+        cb = cached_program(jax.jit(lambda x: jax.pure_callback(np.sin, jax.ShapeDtypeStruct((), x.dtype), x)),
+                            "test.callback")
+        assert float(cb(np.float64(0.5))) == np.sin(0.5)  # a host callback: not exportable, plain
+        assert len(list((tmp_path / "programs").iterdir())) == 1
+    finally:
+        enable_program_cache(None)
+    assert g(np.arange(3.0))["n"] == 3.0  # off again: fn itself
 
 
 def test_python_call(tmp_path, monkeypatch):

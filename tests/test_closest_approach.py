@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize_scalar
 
 import formation_jax as fj
+from formation_jax._models.params import model_params
 
 MU = 3.986004418e14
 A, E, INC = 7000e3, 0.01, np.deg2rad(50.0)
@@ -113,11 +114,11 @@ def test_the_solution_itself_is_unchanged(traj):
     # the wrapped solver takes the same steps: states and step counts equal a solve without the tracking
     import diffrax
 
-    from formation_jax._models.relative.dynamics import ModelParams, formation_vector_field, initial_state
+    from formation_jax._models.relative.dynamics import formation_vector_field, initial_state
     from formation_jax._solve.ode import output_times, solve_ode
 
     sc = flyby()
-    prm = ModelParams.from_scenario(sc)
+    prm = model_params(sc)
     sol = solve_ode(formation_vector_field, initial_state(sc, prm), (prm, None), t1=sc.simulation.duration_s,
                     saveat=diffrax.SaveAt(ts=output_times(sc)), rtol=1e-10, atol=1e-10, max_steps=4096)
     np.testing.assert_allclose(traj.p, sol.ys.p, rtol=1e-13, atol=1e-12)

@@ -52,7 +52,7 @@ def test_converges_from_the_seed_start_to_the_seed_target(kind):
 def test_actuator_limits_hold(kind):
     sc = scenario_with(kind, duration=600.0, step=5.0)
     traj = fj.simulate(sc)
-    prm = fj.ModelParams.from_scenario(sc)
+    prm = fj.model_params(sc)
 
     def u(t, p, v, q, w, nu, q_l, w_l):
         y = fj.FormationState(nu=nu, q_l=q_l, w_l=w_l, p=p, v=v, q=q, w=w)
@@ -96,7 +96,7 @@ def test_tracking_cost_is_the_time_average():
 
     e = np.asarray(traj.p[:, 0]) - np.asarray(sc.control.position_m)
     eps = np.asarray(attitude_error(traj.q[:, 0], sc.control.attitude))[:, 1:]
-    prm = fj.ModelParams.from_scenario(sc)
+    prm = fj.model_params(sc)
     from formation_jax import leader_kinematics
 
     def u(t, p, v, q, ww, nu, q_l, w_l):

@@ -23,7 +23,7 @@ import formation_jax as fj
 from formation_jax._cli.main import main
 from formation_jax._io.toml_writer import dumps
 from formation_jax._models.absolute import engine as _absolute
-from formation_jax._models.relative.dynamics import ModelParams
+from formation_jax._models.params import absolute_params, model_params
 from formation_jax._models.relative_eci import engine as _relative_eci
 
 OFFSET_LEADER = [0.3, -0.2, 0.5]
@@ -200,9 +200,9 @@ def test_vector_field_gradients(config):
     model, form, offset, mode = config
     data = configure(FREE if mode == "free" else LVLH, model, form, offset)
     sc = fj.scenario_from_dict(data)
-    prm = ModelParams.from_scenario(sc)
+    prm = model_params(sc)
     if model == "absolute":
-        ap = _absolute.AbsoluteParams.from_scenario(sc, prm)
+        ap = absolute_params(sc, prm)
         _vector_field_check(_absolute.absolute_vector_field, _absolute.absolute_initial_state(sc, ap), ap)
     else:
         ep = _relative_eci.ECIParams(model=prm, raan=sc.orbit.raan_rad)
@@ -263,10 +263,10 @@ def test_absolute_accelerations_match_the_relative_model(form):
     data["control"] = {"kind": "pd", "kp": [0.005, 0.004, 0.006, 2e-5, 3e-5, 1e-5],
                        "kd": [0.3, 0.2, 0.25, 1e-3, 2e-3, 1.5e-3], "max_force_N": 0.05, "max_torque_Nm": 1e-3}
     sc = fj.scenario_from_dict(data)
-    prm = ModelParams.from_scenario(sc)
-    ap = _absolute.AbsoluteParams.from_scenario(sc, prm)
+    prm = model_params(sc)
+    ap = absolute_params(sc, prm)
     y = _absolute.absolute_initial_state(sc, ap)
-    rel = formation_vector_field(0.0, initial_state(sc), (prm, sc.control))
+    rel = formation_vector_field(0.0, initial_state(sc, prm), (prm, sc.control))
 
     def relative(t):  # the relative state along the absolute model's straight-line flow
         dy = _absolute.absolute_vector_field(0.0, y, (ap, sc.control))
@@ -274,7 +274,7 @@ def test_absolute_accelerations_match_the_relative_model(form):
         return _absolute.relative_state(yt, ap)[0]
 
     ys0, ydot = jax.jvp(relative, (0.0,), (1.0,))
-    y0 = initial_state(sc)
+    y0 = initial_state(sc, prm)
     for a in ("p", "v", "q", "w"):
         np.testing.assert_allclose(np.asarray(getattr(ys0, a)), np.asarray(getattr(y0, a)), rtol=0, atol=1e-9)
     # first-order terms: p' = v and w' (the linearised flow gives exact first derivatives)
@@ -289,26 +289,26 @@ def test_relative_eci_recovers_the_relative_vector_field():
     from formation_jax._models.relative.dynamics import formation_vector_field, initial_state, leader_kinematics
 
     sc = fj.scenario_from_dict(configure(FREE, "relative-eci", None, False))
-    prm = ModelParams.from_scenario(sc)
+    prm = model_params(sc)
     ep = _relative_eci.ECIParams(model=prm, raan=sc.orbit.raan_rad)
     y = _relative_eci.relative_eci_initial_state(sc, ep)
-    rel = formation_vector_field(0.0, initial_state(sc), (prm, None))
+    rel = formation_vector_field(0.0, initial_state(sc, prm), (prm, None))
 
     def relative(t):
         dy = _relative_eci.relative_eci_vector_field(0.0, y, (ep, None))
         return _relative_eci.relative_state(jax.tree.map(lambda a, b: a + t * b, y, dy), ep)
 
     ys0, ydot = jax.jvp(relative, (0.0,), (1.0,))
-    np.testing.assert_allclose(np.asarray(ys0.v), np.asarray(initial_state(sc).v), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(ys0.v), np.asarray(initial_state(sc, prm).v), rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(ydot.v), np.asarray(rel.v), rtol=1e-8, atol=1e-14)
     np.testing.assert_allclose(np.asarray(ydot.w), np.asarray(rel.w), rtol=1e-8, atol=1e-14)
     # the seed's gamma' = J x2 does not hold for the position rows: gamma' - J x2 = [R_l^i (nu' e_h x p); 0]
     R = _relative_eci._R_l_i(y, prm, ep.raan, leader_kinematics(y, prm))
-    p = np.asarray(initial_state(sc).p)
+    p = np.asarray(initial_state(sc, prm).p)
     from formation_jax._orbit.kepler import true_anomaly_rate
 
     nu_dot = float(true_anomaly_rate(prm.p_orbit, prm.e, y.nu))
-    Jx2 = np.asarray(initial_state(sc).v) @ np.asarray(R).T
+    Jx2 = np.asarray(initial_state(sc, prm).v) @ np.asarray(R).T
     np.testing.assert_allclose(np.asarray(y.p_i_dot) - Jx2, nu_dot * np.cross([0, 0, 1.0], p) @ np.asarray(R).T,
                                rtol=1e-12)
     assert np.max(np.abs(np.asarray(y.p_i_dot) - Jx2)) > 1e-3
@@ -325,10 +325,10 @@ def test_defaults_and_reference_points():
     sc = fj.scenario_from_dict(configure(FREE, "absolute", 3, True))
     assert sc.simulation.model == "absolute" and sc.simulation.form == 3
     np.testing.assert_array_equal(np.asarray(sc.followers.reference_point_body_m), OFFSET_FOLLOWERS)
-    ap = _absolute.AbsoluteParams.from_scenario(sc)
+    ap = absolute_params(sc)
     np.testing.assert_array_equal(np.asarray(ap.r_c_o), -np.asarray([OFFSET_LEADER] + OFFSET_FOLLOWERS))
     # forms 1 and 2 are about the centre of mass: the point is ignored
-    ap1 = _absolute.AbsoluteParams.from_scenario(fj.scenario_from_dict(configure(FREE, "absolute", 1, True)))
+    ap1 = absolute_params(fj.scenario_from_dict(configure(FREE, "absolute", 1, True)))
     np.testing.assert_array_equal(np.asarray(ap1.r_c_o), 0.0)
 
 

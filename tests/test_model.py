@@ -8,11 +8,11 @@ from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
 import formation_jax as fj
+from formation_jax._models.params import model_params
 from formation_jax._models.relative import rotation as _rotation
 from formation_jax._models.relative import translation as _translation
 from formation_jax._models.relative.dynamics import (
     FormationState,
-    ModelParams,
     formation_vector_field,
     leader_kinematics,
 )
@@ -99,7 +99,7 @@ def _random_state_and_params(rng, mode, n=3):
     leader = dataclasses.replace(sc.leader, inertia_kg_m2=random_inertia(rng), attitude_mode=mode)
     pert = dataclasses.replace(sc.perturbations, gravity_gradient=True)
     sc = dataclasses.replace(sc, followers=foll, leader=leader, perturbations=pert)
-    prm = ModelParams.from_scenario(sc)
+    prm = model_params(sc)
     y = FormationState(
         nu=jnp.asarray(1.3), q_l=random_quat(rng), w_l=jnp.asarray(rng.normal(size=3) * 0.05),
         p=jnp.asarray(rng.normal(size=(n, 3)) * 100), v=jnp.asarray(rng.normal(size=(n, 3)) * 0.1),

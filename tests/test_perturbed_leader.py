@@ -30,7 +30,8 @@ from scipy.integrate import solve_ivp
 import formation_jax as fj
 from formation_jax._io.toml_writer import dumps
 from formation_jax._io.trajectory import read_csv
-from formation_jax._models.relative.dynamics import ModelParams, formation_vector_field, initial_state
+from formation_jax._models.params import model_params
+from formation_jax._models.relative.dynamics import formation_vector_field, initial_state
 from formation_jax._orbit.leader import frame_rate, osculating_frame
 from formation_jax._perturbations.acceleration import perturbing_acceleration
 
@@ -122,7 +123,7 @@ def test_perturbed_vector_field_with_nothing_perturbing_equals_the_keplerian_one
     data = copy.deepcopy(DATA)
     data["perturbations"] = {"j2": False, "drag": False}
     sc = fj.scenario_from_dict(data)
-    prm_k = ModelParams.from_scenario(sc)
+    prm_k = model_params(sc)
     prm_p = dataclasses.replace(prm_k, leader=True)
     fk = formation_vector_field(0.0, initial_state(sc, prm_k), (prm_k, None))
     fp = formation_vector_field(0.0, initial_state(sc, prm_p), (prm_p, None))

@@ -41,7 +41,7 @@ import formation_jax as fj
 import formation_jax._solve.simulate as fj_simulate
 from formation_jax._cli.main import main
 from formation_jax._constants import R_EARTH
-from formation_jax._models.relative.dynamics import ModelParams
+from formation_jax._models.params import model_params
 
 SEED_TEXT = resources.files("formation_jax").joinpath("data", "seed_scenario.toml").read_text()
 TUNING_TEXT = (Path(__file__).parent.parent / "examples" / "seed_tuning.toml").read_text()
@@ -226,7 +226,7 @@ def load(path: str):
     for leaf in jax.tree.leaves(sc):
         assert np.all(np.isfinite(np.asarray(leaf))), (path, sc)
     assert sc.simulation.num_outputs >= 1
-    for leaf in jax.tree.leaves(ModelParams.from_scenario(sc)):  # 1/J, C_d A / m, ...: no overflow
+    for leaf in jax.tree.leaves(model_params(sc)):  # 1/J, C_d A / m, ...: no overflow
         assert np.all(np.isfinite(np.asarray(leaf))), (path, sc)
     return sc
 

@@ -12,7 +12,8 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .._control.base import attitude_error
-from .._models.relative.dynamics import FormationState, ModelParams, initial_state, leader_kinematics, state_derivative
+from .._models.params import model_params
+from .._models.relative.dynamics import FormationState, initial_state, leader_kinematics, state_derivative
 from .._scenario import Scenario, Tuning, _require_x64
 from .._solve.adjoint import DiscreteAdjoint, final_state
 from .._solve.integrate import integrate
@@ -75,7 +76,7 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     if scenario.control is None:
         raise ValueError("tracking_cost needs a controller: the scenario has no [control] section (or kind = \"none\")")
     w = cost_weights(scenario)
-    prm = ModelParams.from_scenario(scenario)
+    prm = model_params(scenario)
     y0 = (initial_state(scenario, prm), jnp.zeros_like(w.horizon_s))
     args = (prm, scenario.control, w)
     if adjoint is None:

@@ -76,9 +76,11 @@ from jax.sharding import PartitionSpec as P
 from .._constants import R_EARTH
 from .._io.npz import save_npz
 from .._math.quaternion import quat_canonical
+from .._models.params import model_params
 from .._models.relative.dynamics import FormationState, ModelParams, formation_vector_field, initial_state
 from .._models.relative.translation import follower_radius
 from .._orbit.kepler import orbit_radius
+from .._programs import cached_program
 from .._scenario import Scenario, _require_x64
 from .._solve.closest_approach import wrap
 from .._solve.integrate import closest_approach
@@ -304,8 +306,8 @@ def _batched_formation(scenario: Scenario, inputs: DrawnInputs) -> tuple[Scenari
          flat(inputs.angular_velocity_rad_s)),
     )
     big = eqx.tree_at(lambda s: s.followers, scenario, followers)
-    prm = ModelParams.from_scenario(big)
-    # the drag coefficient is per sample: B = C_d A / m, as ModelParams computes it
+    prm = model_params(big)
+    # the drag coefficient is per sample: B = C_d A / m, as model_params computes it
     cd = jnp.repeat(inputs.drag_coefficient, n)
     prm = eqx.tree_at(lambda m: m.ballistic, prm, cd * followers.drag_area_m2 / followers.mass_kg)
     return big, prm
@@ -352,7 +354,7 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
         t0=jnp.zeros_like(sc.simulation.duration_s),
         t1=sc.simulation.duration_s,
         dt0=None,
-        y0=initial_state(sc),
+        y0=initial_state(sc, prm),
         args=(prm, sc.control),
         saveat=diffrax.SaveAt(ts=output_times(sc), solver_state=True),
         stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol, norm=norm),
@@ -421,6 +423,9 @@ def _run_chunk(scenario: Scenario, dispersion, seed, nominal_p, start, mesh: Mes
 
     return jax.shard_map(local, mesh=mesh, in_specs=P(), out_specs=P(AXIS), check_vma=False)(
         scenario, dispersion, seed, nominal_p, start)
+
+
+_run_chunk_cached = cached_program(_run_chunk, "monte_carlo_chunk")
 
 
 def _to_host(x: jax.Array) -> np.ndarray:
@@ -601,8 +606,8 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
 
     def dispatch(c):
-        return _run_chunk(scenario, dispersion, seed_arr, nominal_p, np.int64(c * chunk), mesh, per_device, stepping,
-                          group, solver, max_steps)
+        return _run_chunk_cached(scenario, dispersion, seed_arr, nominal_p, np.int64(c * chunk), mesh, per_device,
+                                 stepping, group, solver, max_steps)
 
     def take(c):
         return min(chunk, samples - c * chunk)

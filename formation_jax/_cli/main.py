@@ -217,13 +217,31 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     _enable_x64()
     from .._cache import checks_without_callbacks, enable_compilation_cache
-    from .._scenario import ScenarioError
+    from .._programs import enable_program_cache
 
     # the cache, and (only with it: its one purpose) equinox's checks without host callbacks in the two commands
-    # that read every failure from the results
-    if not getattr(args, "no_cache", False) and enable_compilation_cache() is not None:
-        if args.command in ("simulate", "montecarlo"):
-            checks_without_callbacks()
+    # that read every failure from the results; their traced programs are then kept too (formation_jax._programs)
+    cache = None if getattr(args, "no_cache", False) else enable_compilation_cache()
+    if cache is not None and args.command in ("simulate", "montecarlo"):
+        checks_without_callbacks()
+        if _checks_are_nan():
+            enable_program_cache(cache)
+    try:
+        return _run(parser, args)
+    finally:
+        enable_program_cache(None)
+
+
+def _checks_are_nan() -> bool:
+    try:
+        from equinox import _errors
+    except ImportError:  # pragma: no cover - another equinox layout
+        return False
+    return getattr(_errors, "EQX_ON_ERROR", None) == "nan"
+
+
+def _run(parser, args) -> int:
+    from .._scenario import ScenarioError
 
     try:
         if args.command == "simulate":

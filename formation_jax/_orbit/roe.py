@@ -39,6 +39,7 @@ from .._constants import MU_EARTH
 from .._math.linalg import safe_norm
 from .._math.types import Scalar, ScalarLike, Vec3, Vec6
 from .._perturbations.acceleration import perturbing_acceleration
+from .._programs import cached_program
 from .kepler import elements_to_eci, lvlh_matrix, mean_motion, rot_x, rot_z, solve_kepler
 from .leader import E_Z, frame_rate
 
@@ -312,8 +313,8 @@ def initial_relative_state(orbit: Any, leader: Any, perturbations: Any,
     return relative_state_from_roe(r_l, v_l, roe, leader_frame_rate(r_l, v_l, perturbations, ballistic_l))
 
 
-_roe_batch = jax.jit(jax.vmap(jax.vmap(roe_from_relative_state, in_axes=(None, None, 0, 0, None)),
-                              in_axes=(0, 0, 0, 0, 0)))
+_roe_batch = cached_program(jax.jit(jax.vmap(jax.vmap(roe_from_relative_state, in_axes=(None, None, 0, 0, None)),
+                                             in_axes=(0, 0, 0, 0, 0))), "roe")
 
 
 def roe(scenario: Any, traj: Any) -> Float[Array, "T n 6"]:

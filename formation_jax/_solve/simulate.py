@@ -9,8 +9,10 @@ import jax.numpy as jnp
 from .._io.trajectory import Trajectory
 from .._math.quaternion import quat_canonical
 from .._models.absolute.engine import solve_absolute
-from .._models.relative.dynamics import FormationState, ModelParams, formation_vector_field, initial_state, leader_track
+from .._models.params import absolute_params, model_params
+from .._models.relative.dynamics import FormationState, formation_vector_field, initial_state, leader_track
 from .._models.relative_eci.engine import solve_relative_eci
+from .._programs import cached_program
 from .._scenario import Scenario, _require_x64
 from .adjoint import DiscreteAdjoint
 from .closest_approach import trajectory_fields
@@ -20,12 +22,13 @@ from .ode import output_times, result_code
 
 @eqx.filter_jit
 def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0):
-    prm = ModelParams.from_scenario(sc)
+    prm = model_params(sc)
     if inputs is None:
         inputs = sc.control  # closed loop when the scenario has a controller
     if sc.simulation.model != "relative":  # seed 000's absolute formation or seed 002's ECI form
-        engine = solve_absolute if sc.simulation.model == "absolute" else solve_relative_eci
-        return engine(sc, prm, inputs, solver=solver, adjoint=adjoint, progress_meter=progress_meter,
+        engine, p = ((solve_absolute, absolute_params(sc, prm)) if sc.simulation.model == "absolute"
+                     else (solve_relative_eci, prm))
+        return engine(sc, p, inputs, solver=solver, adjoint=adjoint, progress_meter=progress_meter,
                       max_steps=max_steps, throw=throw, dt0=dt0)
     sol = integrate(sc, formation_vector_field, initial_state(sc, prm), (prm, inputs), t1=sc.simulation.duration_s,
                     ts=output_times(sc), solver=solver, adjoint=adjoint, progress_meter=progress_meter,
@@ -37,6 +40,9 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
         r_l=r_l, v_l=v_l, omega_l=omega_l, q_norm=jnp.linalg.norm(ys.q, axis=-1), stats=sol.stats,
         result=result_code(sol), **trajectory_fields(sol, sc.followers.count),
     )
+
+
+_solve_cached = cached_program(_solve, "simulate")
 
 
 def _relative_motion(y: FormationState):
@@ -91,4 +97,4 @@ def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None
         (126, 1, 3)
     """
     _require_x64()
-    return _solve(scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0)
+    return _solve_cached(scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0)

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from .._orbit.roe import passive_safety_margin, roe
+from .._programs import cached_program
 from .trajectory import _pyplot, _time_axis
+
+_margin = cached_program(jax.jit(passive_safety_margin), "plots.margin")  # one program, not one per operation
 
 
 def _vector_panel(ax, xy, names, xlabel, ylabel, title):
@@ -45,7 +49,7 @@ def plot_roe(scenario, traj, title: str | None = None):
     """
     plt = _pyplot()
     d = np.asarray(roe(scenario, traj))
-    margin = np.asarray(passive_safety_margin(d))
+    margin = np.asarray(_margin(d))
     t, tlabel = _time_axis(traj.t)
     names = [f"follower {j}" for j in range(d.shape[1])]
     fig = plt.figure(figsize=(13, 4.6))

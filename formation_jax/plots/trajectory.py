@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import os
 
+import jax
 import numpy as np
 
 from .._io.atomic import atomic_open
 from .._math.quaternion import quat_to_euler
+from .._programs import cached_program
 
 FIG_TRANSLATION = "relative_position_velocity.png"
 FIG_ROTATION = "relative_attitude_angular_velocity.png"
+
+
+# roll-pitch-yaw as one jitted program (op by op, every operation would be compiled on its own)
+_euler = cached_program(jax.jit(quat_to_euler), "plots.euler")
 
 
 def _pyplot():
@@ -87,7 +93,7 @@ def plot_relative_rotation(traj, title: str | None = None, fig=None, target_atti
     plt = _pyplot()
     t, tlabel = _time_axis(traj.t)
     q, w = _sign_continuous(np.asarray(traj.q)), np.asarray(traj.w)
-    eul = np.degrees(np.unwrap(np.asarray(quat_to_euler(traj.q)), axis=0))
+    eul = np.degrees(np.unwrap(np.asarray(_euler(traj.q)), axis=0))
     n = q.shape[1]
     fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
     comp = ["eta", "eps1", "eps2", "eps3"]

@@ -130,22 +130,6 @@ class AbsoluteParams(eqx.Module):
     r_c_o: Float[Array, "N 3"]
     form: int = eqx.field(static=True)
 
-    @classmethod
-    def from_scenario(cls, sc: Scenario, prm: ModelParams | None = None) -> AbsoluteParams:
-        prm = ModelParams.from_scenario(sc) if prm is None else prm
-        form = sc.simulation.form
-        scale = 1.0 if form in (3, 4) else 0.0  # forms 1 and 2 are about the centre of mass
-        r_o_c = jnp.concatenate([sc.leader.reference_point_body_m[None], sc.followers.reference_point_body_m])
-        return cls(
-            model=prm,
-            raan=sc.orbit.raan_rad,
-            m=jnp.concatenate([sc.leader.mass_kg[None], prm.m_f]),
-            J=jnp.concatenate([prm.J_l[None], prm.J_f]),
-            J_inv=jnp.concatenate([prm.J_l_inv[None], prm.J_f_inv]),
-            r_c_o=-scale * r_o_c,
-            form=form,
-        )
-
     @property
     def inertial(self) -> bool:
         """Forms 1 and 3 integrate inertial derivatives in ECI components; 2 and 4 body derivatives."""
@@ -421,11 +405,10 @@ def absolute_initial_state(sc: Scenario, ap: AbsoluteParams) -> AbsoluteState:
     return AbsoluteState(r_k=r_lc, v_k=v_lc, d=d_o, u=u, q=q, w=w)
 
 
-def solve_absolute(sc: Scenario, prm: ModelParams, inputs, **integrate_kwargs) -> Trajectory:
-    """Integrate the absolute model (called by :func:`formation_jax.simulate` when ``model = "absolute"``)
-    and convert the output to the relative coordinates of :class:`Trajectory`."""
-
-    ap = AbsoluteParams.from_scenario(sc, prm)
+def solve_absolute(sc: Scenario, ap: AbsoluteParams, inputs, **integrate_kwargs) -> Trajectory:
+    """Integrate the absolute model (called by :func:`formation_jax.simulate` when ``model = "absolute"``, with
+    ``ap`` from :func:`formation_jax._models.params.absolute_params`) and convert the output to the relative
+    coordinates of :class:`Trajectory`."""
     sol = integrate(sc, absolute_vector_field, absolute_initial_state(sc, ap), (ap, inputs),
                     t1=sc.simulation.duration_s, ts=output_times(sc), flatten=ap.model.leader,
                     separation=lambda y: _relative_motion(y, ap), separation_linear=False, **integrate_kwargs)

@@ -72,7 +72,8 @@ class FormationState(eqx.Module):
 
 
 class ModelParams(eqx.Module):
-    """Everything the vector field needs, derived once from a :class:`Scenario` (differentiably)."""
+    """Everything the vector field needs, derived once from a scenario (differentiably) by
+    :func:`formation_jax._models.params.model_params`."""
 
     p_orbit: Float[Array, ""]
     e: Float[Array, ""]
@@ -94,31 +95,6 @@ class ModelParams(eqx.Module):
     gravity_gradient: bool = eqx.field(static=True)
     leader: bool = eqx.field(static=True, default=False)
     mu: float = eqx.field(static=True, default=MU_EARTH)
-
-    @classmethod
-    def from_scenario(cls, sc: Scenario) -> ModelParams:
-        o, f, pt = sc.orbit, sc.followers, sc.perturbations
-        return cls(
-            p_orbit=semi_latus_rectum(o.semi_major_axis_m, o.eccentricity),
-            e=o.eccentricity,
-            inc=o.inclination_rad,
-            argp=o.arg_perigee_rad,
-            J_l=sc.leader.inertia_kg_m2,
-            J_l_inv=jnp.linalg.inv(sc.leader.inertia_kg_m2),
-            m_f=f.mass_kg,
-            J_f=f.inertia_kg_m2,
-            J_f_inv=jnp.linalg.inv(f.inertia_kg_m2),
-            force_lvlh=f.constant_force_lvlh_N,
-            torque_fb=f.constant_torque_body_Nm,
-            ballistic=pt.drag_coefficient * f.drag_area_m2 / f.mass_kg,
-            ballistic_l=pt.drag_coefficient * sc.leader.drag_area_m2 / sc.leader.mass_kg,
-            attitude_mode=sc.leader.attitude_mode,
-            j2=pt.j2,
-            drag=pt.drag,
-            atmosphere=pt.atmosphere,
-            gravity_gradient=pt.gravity_gradient,
-            leader=pt.perturbs_leader,
-        )
 
     def perturbation(self, r, v, k, ballistic):
         """The enabled perturbing accelerations (J2, drag) at ``r``, ``v`` with spin axis ``k``."""
@@ -333,9 +309,9 @@ def initial_leader_rate(sc: Scenario, prm: ModelParams):
     return nu_dot * e_h, sc.leader.angular_velocity_rad_s + nu_dot * quat_rotate_inverse(q_l, e_h)
 
 
-def initial_state(sc: Scenario, prm: ModelParams | None = None) -> FormationState:
-    """Initial ODE state from a scenario (the leader's rate from :func:`initial_leader_rate`)."""
-    prm = ModelParams.from_scenario(sc) if prm is None else prm
+def initial_state(sc: Scenario, prm: ModelParams) -> FormationState:
+    """Initial ODE state from a scenario and its parameters (:func:`formation_jax._models.params.model_params`;
+    the leader's rate from :func:`initial_leader_rate`)."""
     _, w_l = initial_leader_rate(sc, prm)
     f = sc.followers
     if prm.leader:

@@ -1,0 +1,206 @@
+"""Traced programs kept on disk: :func:`cached_program` and :func:`enable_program_cache`.
+
+The persistent compilation cache (:mod:`formation_jax._cache`) takes the compilation out of a new process, not the
+tracing: JAX traces every jitted function again in every process, and for the package's solves tracing costs as
+much as compiling (``benchmarks/compile_time.py``: 1 to 2.5 s for ``simulate``). This module keeps the traced
+program too, as a serialized :class:`jax.export.Exported` (StableHLO), so a later process with the same program
+deserializes it in milliseconds and hands it to XLA, whose executable then comes from the compilation cache.
+
+A program is keyed by everything that determines it: the function, the tree structure of its arguments and every
+non-array value in them (what ``equinox.filter_jit`` treats as static), the shape and dtype of every array, the
+package's source code, the versions of JAX, jaxlib, diffrax and equinox, the float64 flag, the devices, the XLA
+flags and equinox's error mode. Anything that cannot be keyed reliably (a non-array argument whose ``repr`` holds a
+memory address, such as a lambda) or cannot be exported (a program with host callbacks) runs the plain jitted
+function instead, so the cache only ever accelerates: a corrupt or unreadable entry is traced again, with a
+warning, and results are those of the same program.
+
+It is on only where the program has no host callbacks: the ``formation-jax`` commands turn it on together with the
+compilation cache and equinox's NaN-mode checks (:func:`formation_jax._cache.checks_without_callbacks`). Calls
+under a JAX transformation (arguments that are tracers) always take the plain path.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["cached_program", "enable_program_cache", "program_cache_directory"]
+
+_state: dict[str, Any] = {"dir": None, "source": None}
+_FORMAT = 1  # bump when the entry layout changes
+
+
+def enable_program_cache(directory: str | os.PathLike | None) -> str | None:
+    """Keep traced programs under ``directory/programs`` (None: off). Returns the folder in use."""
+    import importlib.util
+
+    if directory is None or importlib.util.find_spec("flatbuffers") is None:  # JAX serializes with flatbuffers
+        _state["dir"] = None
+        return None
+    path = os.path.join(os.fspath(directory), "programs")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as err:
+        warnings.warn(f"formation-jax: traced-program cache off, {path} cannot be created ({err})", RuntimeWarning,
+                      stacklevel=2)
+        _state["dir"] = None
+        return None
+    _state["dir"] = path
+    return path
+
+
+def program_cache_directory() -> str | None:
+    """The folder traced programs are kept in, None when the cache is off."""
+    return _state["dir"]
+
+
+def _source_hash() -> str:
+    """A hash of the package's source files: any change to the code is another program."""
+    if _state["source"] is None:
+        root = os.path.dirname(os.path.abspath(__file__))
+        h = hashlib.sha256()
+        for folder, dirs, files in os.walk(root):
+            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+            for name in sorted(files):
+                if name.endswith(".py"):
+                    path = os.path.join(folder, name)
+                    h.update(os.path.relpath(path, root).encode())
+                    with open(path, "rb") as fh:
+                        h.update(fh.read())
+        _state["source"] = h.hexdigest()
+    return _state["source"]
+
+
+def _environment() -> tuple:
+    import diffrax
+    import equinox as eqx
+    import jax
+    import jaxlib
+
+    try:
+        from equinox import _errors
+
+        on_error = getattr(_errors, "EQX_ON_ERROR", None)
+    except ImportError:  # pragma: no cover - another equinox layout
+        on_error = None
+    devices = jax.devices()
+    return (_FORMAT, _source_hash(), jax.__version__, jaxlib.__version__, diffrax.__version__, eqx.__version__,
+            bool(jax.config.jax_enable_x64), devices[0].platform, getattr(devices[0], "device_kind", ""),
+            len(devices), jax.process_count(), os.environ.get("XLA_FLAGS", ""), on_error)
+
+
+class _Entry:
+    """One traced program in this process: the jitted call of the deserialized program and the output tree."""
+
+    def __init__(self, exported, out_tree):
+        import jax
+
+        if exported.nr_devices > 1:  # a program over several devices (shard_map): its inputs replicated on them
+            import numpy as np
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            mesh = Mesh(np.asarray(jax.devices()[:exported.nr_devices]), ("devices",))
+            self.call = jax.jit(exported.call, in_shardings=NamedSharding(mesh, PartitionSpec()))
+        else:
+            self.call = jax.jit(exported.call)
+        self.out_tree = out_tree
+
+
+def _skeleton(tree):
+    """``tree`` with every leaf replaced by a 0-d numpy array: picklable, and it flattens to the same structure
+    (a ``PyTreeDef`` itself is not picklable for equinox Modules)."""
+    import jax
+    import numpy as np
+
+    leaves, treedef = jax.tree.flatten(tree)
+    return jax.tree.unflatten(treedef, [np.zeros(()) for _ in leaves])
+
+
+def cached_program(fn: Callable, name: str) -> Callable:
+    """Wrap the jitted ``fn`` (an ``equinox.filter_jit`` function or a ``jax.jit`` one without static arguments):
+    called with concrete arrays while the cache is on, the traced program comes from disk (module docstring);
+    otherwise ``fn`` itself runs. ``name`` (unique in the package) is part of the key."""
+    memory: dict[str, _Entry] = {}
+
+    @functools.wraps(fn)
+    def wrapper(*args):
+        if _state["dir"] is None:
+            return fn(*args)
+        import equinox as eqx
+        import jax
+
+        leaves, treedef = jax.tree.flatten(args)
+        where = [i for i, x in enumerate(leaves) if eqx.is_array(x)]
+        dynamic = [leaves[i] for i in where]
+        if any(isinstance(x, jax.core.Tracer) for x in dynamic):
+            return fn(*args)
+        static = [(i, repr(x)) for i, x in enumerate(leaves) if not eqx.is_array(x)]
+        text = repr((name, str(treedef), [(x.shape, str(x.dtype)) for x in dynamic], static, _environment()))
+        if " at 0x" in text:  # an object keyed by its address: not the same program in another process
+            return fn(*args)
+        key = hashlib.sha256(text.encode()).hexdigest()
+        entry = memory.get(key)
+        if entry is None:
+            entry = _load(key) or _export(key, fn, leaves, treedef, where, dynamic)
+            if entry is None:
+                return fn(*args)
+            memory[key] = entry
+        return jax.tree.unflatten(entry.out_tree, entry.call(*dynamic))
+
+    wrapper.uncached = fn  # type: ignore[attr-defined]
+    return wrapper
+
+
+def _path(key: str) -> str:
+    return os.path.join(_state["dir"], key + ".exported")
+
+
+def _load(key: str) -> _Entry | None:
+    import jax
+
+    path = _path(key)
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path, "rb") as fh:
+            blob, skeleton = pickle.load(fh)
+        exported = jax.export.deserialize(bytearray(blob))
+    except Exception as err:  # a corrupt or foreign entry: trace again (it is rewritten)
+        warnings.warn(f"formation-jax: traced program {path} cannot be read ({type(err).__name__}: {err}); "
+                      "tracing it again", RuntimeWarning, stacklevel=3)
+        return None
+    return _Entry(exported, jax.tree.structure(skeleton))
+
+
+def _export(key: str, fn, leaves, treedef, where, dynamic) -> _Entry | None:
+    import jax
+
+    from ._io.atomic import atomic_open
+
+    box = {}
+
+    def flat(*values):
+        full = list(leaves)
+        for i, x in zip(where, values, strict=True):
+            full[i] = x
+        out = fn(*jax.tree.unflatten(treedef, full))
+        out_leaves, box["tree"] = jax.tree.flatten(out)
+        box["skeleton"] = _skeleton(out)
+        return out_leaves
+
+    try:
+        exported = jax.export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic])
+        blob = bytes(exported.serialize())
+    except Exception:  # not exportable (host callbacks, an unsupported primitive): the plain jitted path
+        return None
+    try:
+        with atomic_open(_path(key), "wb") as fh:
+            pickle.dump((blob, box["skeleton"]), fh, protocol=pickle.HIGHEST_PROTOCOL)
+    except OSError as err:
+        warnings.warn(f"formation-jax: traced program not kept ({err})", RuntimeWarning, stacklevel=3)
+    return _Entry(exported, box["tree"])
