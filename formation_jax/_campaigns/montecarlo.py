@@ -436,13 +436,17 @@ def _to_host(x: jax.Array) -> np.ndarray:
     return np.asarray(x)
 
 
-def _statistics(err: np.ndarray, ok: np.ndarray) -> dict[str, np.ndarray]:
-    e = err[ok]
-    if e.shape[0] == 0:
-        nan = np.full(err.shape[1:], np.nan)
+def _statistics(err_T: np.ndarray, ok: np.ndarray, shape: tuple) -> dict[str, np.ndarray]:
+    """Mean, std and percentiles over the solved samples of the position errors ``err_T`` (T n, S): one row per
+    output time and follower, the samples contiguous along it (what ``np.percentile`` partitions fastest; the
+    sample-major layout took five times longer at 65536 samples)."""
+    e = err_T if ok.all() else err_T[:, ok]
+    if e.shape[1] == 0:
+        nan = np.full(shape, np.nan)
         return {s: nan for s in _STATS}
-    p5, p50, p95 = np.percentile(e, [5.0, 50.0, 95.0], axis=0)
-    return {"mean": e.mean(axis=0), "std": e.std(axis=0), "p5": p5, "p50": p50, "p95": p95}
+    mean, std = e.mean(axis=1).reshape(shape), e.std(axis=1).reshape(shape)
+    p5, p50, p95 = np.percentile(e, [5.0, 50.0, 95.0], axis=1, overwrite_input=True).reshape((3,) + shape)
+    return {"mean": mean, "std": std, "p5": p5, "p50": p50, "p95": p95}
 
 
 def shared_stepping_refusal(scenario: Scenario) -> str | None:
@@ -621,12 +625,19 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
 
         bar = tqdm(total=samples, initial=already, desc="monte carlo", unit="sample")
     out: dict[str, np.ndarray] = {}
+    err_shape = tuple(nominal_p.shape[:2])  # (T, n)
+    err_T = np.empty((math.prod(err_shape), samples))  # position errors, one row per output time and follower
 
     def place(c, part):
         if not out:  # one array per field for the whole campaign, filled chunk by chunk (no joining copy)
-            out.update({k: np.empty((samples,) + v.shape[1:], v.dtype) for k, v in part.items()})
+            out.update({k: np.empty((samples,) + v.shape[1:], v.dtype) for k, v in part.items()
+                        if k != "position_error_m"})
+        lo, k_c = c * chunk, take(c)
         for k, v in part.items():
-            out[k][c * chunk:c * chunk + take(c)] = v[:take(c)]
+            if k == "position_error_m":
+                err_T[:, lo:lo + k_c] = v[:k_c].reshape(k_c, -1).T
+            else:
+                out[k][lo:lo + k_c] = v[:k_c]
 
     for c, part in done.items():
         place(c, part)
@@ -645,8 +656,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     if bar is not None:
         bar.close()
 
-    err = out.pop("position_error_m")
-    stats = _statistics(err, out["status"] == 0)
+    stats = _statistics(err_T, out["status"] == 0, err_shape)
     keep_out = math.nan if mc.keep_out_radius_m is None else float(mc.keep_out_radius_m)
     result = MonteCarloResult(
         t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p), **out,
