@@ -124,35 +124,66 @@ def _skeleton(tree):
 def cached_program(fn: Callable, name: str) -> Callable:
     """Wrap the jitted ``fn`` (an ``equinox.filter_jit`` function or a ``jax.jit`` one without static arguments):
     called with concrete arrays while the cache is on, the traced program comes from disk (module docstring);
-    otherwise ``fn`` itself runs. ``name`` (unique in the package) is part of the key."""
+    otherwise ``fn`` itself runs. ``name`` (unique in the package) is part of the key.
+
+    The wrapper's ``precompile(*args)`` (arrays or ``jax.ShapeDtypeStruct`` in place of them) traces or reads the
+    program and compiles it ahead of its first call, for instance in a background thread while another program
+    runs: the executable goes to the compilation cache, where the first call finds it. Returns whether it did."""
     memory: dict[str, _Entry] = {}
 
-    @functools.wraps(fn)
-    def wrapper(*args):
-        if _state["dir"] is None:
-            return fn(*args)
+    def lookup(args):
+        """(entry, the array arguments) for ``args``, or None where the plain path must run."""
         import equinox as eqx
         import jax
 
+        def dynamic_leaf(x):
+            return eqx.is_array(x) or isinstance(x, jax.ShapeDtypeStruct)
+
         leaves, treedef = jax.tree.flatten(args)
-        where = [i for i, x in enumerate(leaves) if eqx.is_array(x)]
+        where = [i for i, x in enumerate(leaves) if dynamic_leaf(x)]
         dynamic = [leaves[i] for i in where]
         if any(isinstance(x, jax.core.Tracer) for x in dynamic):
-            return fn(*args)
-        static = [(i, repr(x)) for i, x in enumerate(leaves) if not eqx.is_array(x)]
+            return None
+        static = [(i, repr(x)) for i, x in enumerate(leaves) if not dynamic_leaf(x)]
         text = repr((name, str(treedef), [(x.shape, str(x.dtype)) for x in dynamic], static, _environment()))
         if " at 0x" in text:  # an object keyed by its address: not the same program in another process
-            return fn(*args)
+            return None
         key = hashlib.sha256(text.encode()).hexdigest()
         entry = memory.get(key)
         if entry is None:
             entry = _load(key) or _export(key, fn, leaves, treedef, where, dynamic)
             if entry is None:
-                return fn(*args)
+                return None
             memory[key] = entry
+        return entry, dynamic
+
+    @functools.wraps(fn)
+    def wrapper(*args):
+        found = None if _state["dir"] is None else lookup(args)
+        if found is None:
+            return fn(*args)
+        import jax
+
+        entry, dynamic = found
         return jax.tree.unflatten(entry.out_tree, entry.call(*dynamic))
 
+    def precompile(*args) -> bool:
+        if _state["dir"] is None:
+            return False
+        import jax
+
+        try:
+            found = lookup(args)
+            if found is None:
+                return False
+            entry, dynamic = found
+            entry.call.lower(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic]).compile()
+        except Exception:  # only an accelerator: the first call compiles as it would have
+            return False
+        return True
+
     wrapper.uncached = fn  # type: ignore[attr-defined]
+    wrapper.precompile = precompile  # type: ignore[attr-defined]
     return wrapper
 
 

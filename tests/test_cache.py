@@ -156,3 +156,39 @@ def test_python_call(tmp_path, monkeypatch):
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+MC_SCENARIO = SCENARIO + """
+[montecarlo]
+samples = 12
+seed = 5
+[montecarlo.dispersion]
+position_m = [1.0, 1.0, 1.0]
+drag_coefficient = 0.1
+"""
+
+
+def test_montecarlo_command_cold_warm_and_without_cache_write_the_same_bytes(tmp_path):
+    """The campaign's chunk program is compiled in the background while the nominal run is (formation_jax._campaigns
+    .montecarlo): the cold run, the warm run (nothing traced or compiled again) and a run without any cache write
+    the same file."""
+    scenario = tmp_path / "mc.toml"
+    scenario.write_text(MC_SCENARIO)
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR", "XLA_FLAGS")}
+
+    def run_mc(name, cache_dir):
+        out = tmp_path / f"{name}.npz"
+        r = subprocess.run([sys.executable, "-m", "formation_jax", "montecarlo", str(scenario), "--out", str(out),
+                            "--chunk", "8", "--cpu-devices", "2", "--no-plots", "--no-progress"],
+                           capture_output=True, text=True, timeout=600,
+                           env={**env, "FORMATION_JAX_CACHE_DIR": str(cache_dir), "JAX_PLATFORMS": "cpu"})
+        assert r.returncode == 0, r.stderr[-3000:]
+        return out.read_bytes()
+
+    cold = run_mc("cold", cache)
+    traced, compiled = programs(cache), entries(cache)
+    assert len(traced) == 2, traced  # the nominal solve and the chunk
+    assert run_mc("warm", cache) == cold
+    assert programs(cache) == traced and entries(cache) == compiled  # nothing traced or compiled again
+    assert run_mc("plain", "off") == cold

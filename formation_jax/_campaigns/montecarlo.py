@@ -63,6 +63,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import threading
 from typing import Any
 
 import diffrax
@@ -80,7 +81,7 @@ from .._models.params import model_params
 from .._models.relative.dynamics import FormationState, ModelParams, formation_vector_field, initial_state
 from .._models.relative.translation import follower_radius
 from .._orbit.kepler import orbit_radius
-from .._programs import cached_program
+from .._programs import cached_program, program_cache_directory
 from .._scenario import Scenario, _require_x64
 from .._solve.closest_approach import wrap
 from .._solve.integrate import closest_approach
@@ -600,8 +601,19 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         store = Checkpoint(checkpoint, *fingerprint((scenario, mc), options, devices), restart=restart)
     done = {} if store is None else store.done(n_chunks, chunk)
 
+    warm = None
+    if n_chunks > len(done) and jax.process_count() == 1 and program_cache_directory() is not None:
+        # the commands, with both caches on: compile the chunk's program in the background while the nominal
+        # trajectory is traced, compiled and solved (XLA compiles without the GIL: two programs on two cores)
+        shape = (output_times(scenario).shape[0], scenario.followers.count, 3)
+        warm = threading.Thread(target=_run_chunk_cached.precompile, daemon=True, args=(
+            scenario, mc.dispersion, np.int64(seed), jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0), mesh,
+            per_device, stepping, group, solver, max_steps))
+        warm.start()
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)
     nominal_p = nominal.p
+    if warm is not None:
+        warm.join()
     dispersion = mc.dispersion
     seed_arr = np.int64(seed)
     if jax.process_count() > 1:
