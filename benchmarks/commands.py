@@ -10,7 +10,8 @@ same way.
 - ``simulate``: the built-in seed scenario (one orbit, 7500 s, rtol 1e-10), CSV and three figures.
 - ``montecarlo``: the seed scenario with J2 and drag, one orbit, rtol = atol = 1e-8, outputs every 60 s, the
   dispersions of ``benchmarks/montecarlo.py``; npz and figures; no flags (the command's defaults: one CPU device
-  per usable core, independent stepping). The cold and warm runs must write identical npz files (checked).
+  per usable core, the default stepping). The cold and warm runs must write identical npz files (checked).
+- ``tune``: the tuning example (``examples/seed_tuning.toml``, 100 Adam steps over 3000 s), the tuned TOML.
 - scipy: ``benchmarks/montecarlo.py``'s baseline, ``solve_ivp`` (RK45) of the plain-numpy vector field on the same
   drawn samples, one at a time, final state only: ``--scipy-samples`` of them timed, the per-sample time multiplied
   by the campaign's sample count (said so in the table).
@@ -75,6 +76,21 @@ def simulate_rows() -> list[dict]:
     return rows
 
 
+def tune_rows() -> list[dict]:
+    """``formation-jax tune`` of the tuning example (100 Adam steps over 3000 s): cold, warm, no cache. It keeps
+    equinox's raising checks, so only its compilation is cached (not its traced programs)."""
+    example = str(HERE.parent / "examples" / "seed_tuning.toml")
+    with tempfile.TemporaryDirectory() as d:
+        cache = os.path.join(d, "cache")
+        argv = ["-m", "formation_jax", "tune", example, "--out", "tuned.toml", "--no-progress"]
+        cold = timed(argv, d, cache)
+        first = digest(Path(d) / "tuned.toml")
+        warm = timed(argv, d, cache)
+        assert digest(Path(d) / "tuned.toml") == first, "warm run wrote other gains"
+        none = timed(argv + ["--no-cache"], d, "off")
+    return [{"command": "tune (tuning example, 100 steps)", "cold_s": cold, "warm_s": warm, "no_cache_s": none}]
+
+
 def montecarlo_rows(samples: list[int], scipy_us: float) -> list[dict]:
     import tomllib
     from importlib import resources
@@ -96,8 +112,11 @@ def montecarlo_rows(samples: list[int], scipy_us: float) -> list[dict]:
                     "--no-progress"]
             cold = timed(argv, d, cache)
             first = digest(Path(d) / "mc.npz")
-            warm = timed(argv, d, cache)
-            same = digest(Path(d) / "mc.npz") == first
+            warms, same = [], True
+            for _ in range(3):  # the median of three warm runs: this machine's wall times vary by 10 to 20 %
+                warms.append(timed(argv, d, cache))
+                same = same and digest(Path(d) / "mc.npz") == first
+            warm = statistics.median(warms)
             scipy_s = scipy_us * 1e-6 * n
             rows.append({"command": f"montecarlo {n} samples (npz + figures)", "cold_s": cold, "warm_s": warm,
                          "identical_files": same, "scipy_s_extrapolated": scipy_s,
@@ -120,7 +139,7 @@ def main(argv=None) -> int:
 
     info = machine_info()
     floor = import_floor(3)
-    sim = simulate_rows()
+    sim = simulate_rows() + tune_rows()
     base = scipy_baseline(args.scipy_samples, {"duration_s": 7500.0, "rtol": 1e-8, "output_step_s": 60.0})
     base.pop("_final_position", None)
     mc = montecarlo_rows(args.mc_samples, base["us_per_sample"])
@@ -138,7 +157,7 @@ def main(argv=None) -> int:
         lines.append(f"{r['command']:<46} {r['cold_s']:>9.2f} {r['warm_s']:>9.2f} {r['scipy_s_extrapolated']:>10.1f} "
                      f"{r['speedup_cold']:>7.0f} {r['speedup_warm']:>7.0f} {str(r['identical_files']):>9}")
     print("\n".join(lines))
-    write_results(args.out, {"machine": info, "import_floor_s": floor, "simulate": sim, "scipy": base,
+    write_results(args.out, {"machine": info, "import_floor_s": floor, "simulate_and_tune": sim, "scipy": base,
                              "montecarlo": mc, "table": lines})
     return 0
 

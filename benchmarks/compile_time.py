@@ -11,7 +11,7 @@ Programs, on the built-in seed scenario shortened to 3000 s (the tuning example 
   ``RecursiveCheckpointAdjoint`` and with ``fj.DiscreteAdjoint``;
 - ``stm``: ``fj.state_transition_matrix`` (forward mode, 6 tangents);
 - ``tracking cost gradient``: the gradient ``fj.tune`` takes at each step (``DiscreteAdjoint``, the gains);
-- ``monte carlo chunk``: one 512-sample chunk of ``fj.monte_carlo`` (independent stepping, one device).
+- ``monte carlo chunk``: one 512-sample chunk of ``fj.monte_carlo`` (its default stepping, one device).
 
 Usage (from the repository root)::
 
