@@ -83,11 +83,12 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> str | Non
 
 def checks_without_callbacks() -> bool:
     """For the commands that report every failure from the results themselves (``simulate`` and ``montecarlo``
-    solve with ``throw=False`` and read the result codes): equinox's runtime checks become NaN outputs instead of
-    host callbacks. JAX does not cache a program with a host callback, and diffrax checks its output times with
-    one (``saveat.ts must be increasing``, which the package's grid always is): with the callbacks the main
-    programs of these commands would be compiled in every process. Leaves an ``EQX_ON_ERROR`` the user set alone.
-    Returns whether the checks were changed. (The other commands keep equinox's raising checks.)"""
+    solve with ``throw=False`` and read the result codes; ``tune`` and ``cost`` refuse a cost that is not finite):
+    equinox's runtime checks become NaN outputs instead of host callbacks. JAX does not cache a program with a
+    host callback, and diffrax checks its output times with one (``saveat.ts must be increasing``, which the
+    package's grid always is): with the callbacks the main programs of these commands would be compiled in every
+    process. Leaves an ``EQX_ON_ERROR`` the user set alone.
+    Returns whether the checks were changed."""
     if os.environ.get("EQX_ON_ERROR") is not None:
         return False
     try:

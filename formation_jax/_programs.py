@@ -99,15 +99,14 @@ class _Entry:
 
     def __init__(self, exported, out_tree):
         import jax
+        import numpy as np
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-        if exported.nr_devices > 1:  # a program over several devices (shard_map): its inputs replicated on them
-            import numpy as np
-            from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-            mesh = Mesh(np.asarray(jax.devices()[:exported.nr_devices]), ("devices",))
-            self.call = jax.jit(exported.call, in_shardings=NamedSharding(mesh, PartitionSpec()))
-        else:
-            self.call = jax.jit(exported.call)
+        # the inputs replicated on the program's devices (a shard_map program has several), stated explicitly:
+        # otherwise a first call with fresh arrays and a second with the outputs of the first (committed to their
+        # device) would be lowered and compiled twice
+        mesh = Mesh(np.asarray(jax.devices()[:exported.nr_devices]), ("devices",))
+        self.call = jax.jit(exported.call, in_shardings=NamedSharding(mesh, PartitionSpec()))
         self.out_tree = out_tree
 
 

@@ -192,3 +192,40 @@ def test_montecarlo_command_cold_warm_and_without_cache_write_the_same_bytes(tmp
     assert run_mc("warm", cache) == cold
     assert programs(cache) == traced and entries(cache) == compiled  # nothing traced or compiled again
     assert run_mc("plain", "off") == cold
+
+
+EXAMPLE = os.path.join(os.path.dirname(__file__), "..", "examples", "seed_tuning.toml")
+
+
+def test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error(tmp_path):
+    """tune and cost read their failures from the cost (NaN-mode checks under the cache): the second tune compiles
+    nothing and writes the same gains; a solve that cannot finish is a one-line error and no file."""
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR",)}
+    env.update(FORMATION_JAX_CACHE_DIR=str(cache), JAX_PLATFORMS="cpu")
+    text = open(EXAMPLE).read().replace("horizon_s = 3000.0", "horizon_s = 300.0")
+    scenario = tmp_path / "tuning.toml"
+    scenario.write_text(text)
+
+    def command(*argv):
+        return subprocess.run([sys.executable, "-m", "formation_jax", *argv], capture_output=True, text=True,
+                              timeout=600, env=env)
+
+    outs = []
+    for name in ("a", "b"):
+        r = command("tune", str(scenario), "--out", str(tmp_path / f"{name}.toml"), "--steps", "2", "--no-progress")
+        assert r.returncode == 0, r.stderr[-3000:]
+        outs.append((tmp_path / f"{name}.toml").read_bytes())
+        if name == "a":
+            compiled = entries(cache)
+    assert outs[0] == outs[1]
+    assert entries(cache) == compiled  # the second run compiled nothing
+    assert command("cost", str(tmp_path / "a.toml")).returncode == 0
+    failing = tmp_path / "failing.toml"
+    failing.write_text(text.replace("[simulation]", "[simulation]\nmax_steps = 5"))
+    for argv in (("tune", str(failing), "--out", str(tmp_path / "f.toml"), "--steps", "1", "--no-progress"),
+                 ("cost", str(failing))):
+        r = command(*argv)
+        assert r.returncode != 0 and not (tmp_path / "f.toml").exists()
+        line = r.stderr.strip().splitlines()[-1]
+        assert "the tracking cost is not finite" in line and "max_steps" in line, r.stderr[-2000:]

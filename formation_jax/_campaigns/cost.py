@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from .._control.base import attitude_error
 from .._models.params import model_params
 from .._models.relative.dynamics import FormationState, initial_state, leader_kinematics, state_derivative
+from .._programs import cached_program
 from .._scenario import Scenario, Tuning, _require_x64
 from .._solve.adjoint import DiscreteAdjoint, final_state
 from .._solve.integrate import integrate
@@ -90,3 +91,7 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     sol = integrate(scenario, cost_vector_field, y0, args, t1=w.horizon_s, ts=None,
                     solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw, flatten=prm.leader)
     return sol.ys[1][-1]
+
+
+tracking_cost_program = cached_program(eqx.filter_jit(tracking_cost), "tracking_cost")
+"""``tracking_cost(scenario)`` as one jitted program (with its defaults), kept by the commands (``_programs``)."""

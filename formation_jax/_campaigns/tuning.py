@@ -18,8 +18,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from .._programs import cached_program
 from .._scenario import Scenario, Tuning, _require_x64
-from .cost import tracking_cost
+from .cost import tracking_cost, tracking_cost_program
 
 
 def with_gains(scenario: Scenario, kp, kd) -> Scenario:
@@ -35,6 +36,28 @@ def dispersed_scenarios(scenario: Scenario, samples: int) -> Scenario:
     mc = scenario.montecarlo
     keys = jax.vmap(lambda k: sample_key(mc.seed, k))(jnp.arange(samples))
     return jax.vmap(lambda key: with_inputs(scenario, draw_inputs(scenario, mc.dispersion, key)))(keys)
+
+
+def _loss(theta, scenario: Scenario, batch: Scenario | None, adjoint):
+    """J of the log-gains ``theta`` (2, 6): on ``scenario``, or averaged over the vmapped ``batch``."""
+    kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
+    if batch is None:
+        return tracking_cost(with_gains(scenario, kp, kd), adjoint=adjoint)
+    return jnp.mean(jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd), adjoint=adjoint))(batch))
+
+
+@eqx.filter_jit
+def _adam_step(theta, opt_state, learning_rate, scenario: Scenario, batch: Scenario | None, adjoint):
+    """One Adam step on the log-gains, ``learning_rate`` an array (one program for every rate): ``(theta, state,
+    J before the step)``."""
+    J, g = jax.value_and_grad(_loss)(theta, scenario, batch, adjoint)
+    # optax mixes its int32 step count with floats; allow that under a strict-promotion config
+    with jax.numpy_dtype_promotion("standard"):
+        updates, opt_state = optax.adam(learning_rate).update(g, opt_state, theta)
+    return optax.apply_updates(theta, updates), opt_state, J
+
+
+_adam_step_cached = cached_program(_adam_step, "tune.adam_step")
 
 
 def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float | None = None,
@@ -70,25 +93,25 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
     samples = cfg.samples if samples is None else samples
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
+    custom = optimizer
     optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
 
     if dispersed is None and scenario.montecarlo is not None:
         dispersed = dispersed_scenarios
     batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
 
-    def loss(theta):
-        kp, kd = jnp.exp(theta[0]), jnp.exp(theta[1])
-        if batch is None:
-            return tracking_cost(with_gains(scenario, kp, kd), adjoint=adjoint)
-        return jnp.mean(jax.vmap(lambda s: tracking_cost(with_gains(s, kp, kd), adjoint=adjoint))(batch))
+    if custom is None:  # the default Adam: one module-level program, which the commands can keep (_programs)
+        lr = jnp.asarray(learning_rate, dtype=jnp.float64)
 
-    @eqx.filter_jit
-    def step(theta, opt_state):
-        J, g = jax.value_and_grad(loss)(theta)
-        # optax mixes its int32 step count with floats; allow that under a strict-promotion config
-        with jax.numpy_dtype_promotion("standard"):
-            updates, opt_state = optimizer.update(g, opt_state, theta)
-        return optax.apply_updates(theta, updates), opt_state, J
+        def step(theta, opt_state):
+            return _adam_step_cached(theta, opt_state, lr, scenario, batch, adjoint)
+    else:
+        @eqx.filter_jit
+        def step(theta, opt_state):
+            J, g = jax.value_and_grad(_loss)(theta, scenario, batch, adjoint)
+            with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
+                updates, opt_state = optimizer.update(g, opt_state, theta)
+            return optax.apply_updates(theta, updates), opt_state, J
 
     theta = jnp.stack([jnp.log(scenario.control.kp), jnp.log(scenario.control.kd)])
     with jax.numpy_dtype_promotion("standard"):
@@ -109,5 +132,5 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
         if callback is not None:
             callback(k, float(J))
     tuned = with_gains(scenario, jnp.exp(theta[0]), jnp.exp(theta[1]))
-    history.append(float(eqx.filter_jit(tracking_cost)(tuned)))
+    history.append(float(tracking_cost_program(tuned)))
     return tuned, history

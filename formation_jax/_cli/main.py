@@ -160,17 +160,26 @@ def _require_control(scenario, path):
 
 
 def _cost(args) -> int:
-    import equinox as eqx
-
-    from .._campaigns.cost import tracking_cost
+    from .._campaigns.cost import tracking_cost_program
     from .._scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     _require_control(scenario, args.scenario)
-    J = float(eqx.filter_jit(tracking_cost)(scenario))
+    J = float(tracking_cost_program(scenario))
+    _require_finite_cost(J, args.scenario, "")
     horizon = float(scenario.tuning.horizon_s) if scenario.tuning is not None else 3000.0
     print(f"tracking cost over {horizon:g} s: J = {J!r}")
     return 0
+
+
+def _require_finite_cost(J: float, source, where: str) -> None:
+    """A failed solve gives a NaN cost where equinox's checks are NaN outputs (the cached command)."""
+    import math
+
+    if not math.isfinite(J):
+        raise CommandError(f"{source}: the tracking cost is not finite{where}: the solve failed (for instance "
+                           "the solver's step limit: raise simulation.max_steps, loosen rtol/atol, or lower "
+                           "tuning.learning_rate)")
 
 
 def _tune(args) -> int:
@@ -190,10 +199,12 @@ def _tune(args) -> int:
         raise CommandError("--learning-rate must be > 0")
 
     def report(k, J):
+        _require_finite_cost(J, args.scenario, f" at step {k}")
         print(f"step {k:4d}  J = {J!r}", flush=True)
 
     tuned, history = tune(scenario, steps=args.steps, learning_rate=args.learning_rate,
                           progress=not args.no_progress, callback=report)
+    _require_finite_cost(history[-1], args.scenario, " with the tuned gains")
     with open(args.scenario, "rb") as fh:
         data = tomllib.load(fh)
     data["control"]["kp"] = [float(x) for x in np.asarray(tuned.control.kp)]
@@ -219,11 +230,11 @@ def main(argv: list[str] | None = None) -> int:
     from .._cache import checks_without_callbacks, enable_compilation_cache
     from .._programs import enable_program_cache
 
-    # the cache, and (only with it: its one purpose) equinox's checks without host callbacks in the two commands
-    # that read every failure from the results; their traced programs are then kept too (formation_jax._programs)
+    # the cache, and (only with it: its one purpose) equinox's checks without host callbacks; the traced programs
+    # are then kept too (formation_jax._programs)
     cache = None if getattr(args, "no_cache", False) else enable_compilation_cache()
-    if cache is not None and args.command in ("simulate", "montecarlo"):
-        checks_without_callbacks()
+    if cache is not None and args.command in ("simulate", "montecarlo", "tune", "cost"):
+        checks_without_callbacks()  # every one of them reads its failures from the results (codes, a finite J)
         if _checks_are_nan():
             enable_program_cache(cache)
     try:
