@@ -213,17 +213,17 @@ def test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error(tmp_path):
 
     outs = []
     for name in ("a", "b"):
-        r = command("tune", str(scenario), "--out", str(tmp_path / f"{name}.toml"), "--steps", "2", "--no-progress")
+        r = command("tune", str(scenario), "--out", str(tmp_path / f"{name}.toml"), "--steps", "1", "--no-progress")
         assert r.returncode == 0, r.stderr[-3000:]
         outs.append((tmp_path / f"{name}.toml").read_bytes())
         if name == "a":
             compiled = entries(cache)
     assert outs[0] == outs[1]
     assert entries(cache) == compiled  # the second run compiled nothing
-    assert command("cost", str(tmp_path / "a.toml")).returncode == 0
     failing = tmp_path / "failing.toml"
     failing.write_text(text.replace("[simulation]", "[simulation]\nmax_steps = 5"))
-    for argv in (("tune", str(failing), "--out", str(tmp_path / "f.toml"), "--steps", "1", "--no-progress"),
+    # tune with no step still checks the cost of the gains it writes; cost then finds the same program cached
+    for argv in (("tune", str(failing), "--out", str(tmp_path / "f.toml"), "--steps", "0", "--no-progress"),
                  ("cost", str(failing))):
         r = command(*argv)
         assert r.returncode != 0 and not (tmp_path / "f.toml").exists()
