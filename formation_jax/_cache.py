@@ -20,7 +20,7 @@ import os
 import tempfile
 import warnings
 
-__all__ = ["cache_directory", "enable_compilation_cache", "checks_without_callbacks"]
+__all__ = ["cache_directory", "enable_compilation_cache", "checks_without_callbacks", "checks_are_nan"]
 
 ENV = "FORMATION_JAX_CACHE_DIR"
 _OFF = {"", "0", "off", "false", "none", "no"}
@@ -99,3 +99,12 @@ def checks_without_callbacks() -> bool:
         return False
     _errors.EQX_ON_ERROR = "nan"
     return True
+
+
+def checks_are_nan() -> bool:
+    """Whether equinox's runtime checks are NaN outputs (no host callbacks) in this process."""
+    try:
+        from equinox import _errors
+    except ImportError:  # pragma: no cover - another equinox layout
+        return False
+    return getattr(_errors, "EQX_ON_ERROR", None) == "nan"

@@ -601,29 +601,32 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         store = Checkpoint(checkpoint, *fingerprint((scenario, mc), options, devices), restart=restart)
     done = {} if store is None else store.done(n_chunks, chunk)
 
+    dispersion = mc.dispersion
+    seed_arr = np.int64(seed)
+
+    def chunk_args(nominal_p, start):  # what _run_chunk takes for the chunk of samples start, start + 1, ...
+        return (scenario, dispersion, seed_arr, nominal_p, start, mesh, per_device, stepping, group, solver,
+                max_steps)
+
     warm = None
     if n_chunks > len(done) and jax.process_count() == 1 and program_cache_directory() is not None:
         # the commands, with both caches on: compile the chunk's program in the background while the nominal
         # trajectory is traced, compiled and solved (XLA compiles without the GIL: two programs on two cores)
         shape = (output_times(scenario).shape[0], scenario.followers.count, 3)
-        warm = threading.Thread(target=_run_chunk_cached.precompile, daemon=True, args=(
-            scenario, mc.dispersion, np.int64(seed), jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0), mesh,
-            per_device, stepping, group, solver, max_steps))
+        warm = threading.Thread(target=_run_chunk_cached.precompile, daemon=True,
+                                args=chunk_args(jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0)))
         warm.start()
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)
     nominal_p = nominal.p
     if warm is not None:
         warm.join()
-    dispersion = mc.dispersion
-    seed_arr = np.int64(seed)
     if jax.process_count() > 1:
         # several processes (jax.distributed): pass host values, the same on every process, so that jit treats
         # them as replicated over the global mesh
         scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
 
     def dispatch(c):
-        return _run_chunk_cached(scenario, dispersion, seed_arr, nominal_p, np.int64(c * chunk), mesh, per_device,
-                                 stepping, group, solver, max_steps)
+        return _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))
 
     def take(c):
         return min(chunk, samples - c * chunk)

@@ -47,17 +47,19 @@ def _loss(theta, scenario: Scenario, batch: Scenario | None, adjoint):
 
 
 @eqx.filter_jit
-def _adam_step(theta, opt_state, learning_rate, scenario: Scenario, batch: Scenario | None, adjoint):
-    """One Adam step on the log-gains, ``learning_rate`` an array (one program for every rate): ``(theta, state,
-    J before the step)``."""
+def _step(theta, opt_state, learning_rate, optimizer, scenario: Scenario, batch: Scenario | None, adjoint):
+    """One optimizer step on the log-gains: ``(theta, state, J before the step)``. ``optimizer`` None is Adam at
+    ``learning_rate``, an array (one program for every rate, which the commands keep: ``_programs``); another
+    optax transformation is a static argument (plain jit)."""
     J, g = jax.value_and_grad(_loss)(theta, scenario, batch, adjoint)
+    opt = optax.adam(learning_rate) if optimizer is None else optimizer
     # optax mixes its int32 step count with floats; allow that under a strict-promotion config
     with jax.numpy_dtype_promotion("standard"):
-        updates, opt_state = optax.adam(learning_rate).update(g, opt_state, theta)
+        updates, opt_state = opt.update(g, opt_state, theta)
     return optax.apply_updates(theta, updates), opt_state, J
 
 
-_adam_step_cached = cached_program(_adam_step, "tune.adam_step")
+_step_cached = cached_program(_step, "tune.step")
 
 
 def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float | None = None,
@@ -99,19 +101,10 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
     if dispersed is None and scenario.montecarlo is not None:
         dispersed = dispersed_scenarios
     batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
+    lr = jnp.asarray(learning_rate, dtype=jnp.float64)
 
-    if custom is None:  # the default Adam: one module-level program, which the commands can keep (_programs)
-        lr = jnp.asarray(learning_rate, dtype=jnp.float64)
-
-        def step(theta, opt_state):
-            return _adam_step_cached(theta, opt_state, lr, scenario, batch, adjoint)
-    else:
-        @eqx.filter_jit
-        def step(theta, opt_state):
-            J, g = jax.value_and_grad(_loss)(theta, scenario, batch, adjoint)
-            with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
-                updates, opt_state = optimizer.update(g, opt_state, theta)
-            return optax.apply_updates(theta, updates), opt_state, J
+    def step(theta, opt_state):
+        return _step_cached(theta, opt_state, lr, custom, scenario, batch, adjoint)
 
     theta = jnp.stack([jnp.log(scenario.control.kp), jnp.log(scenario.control.kd)])
     with jax.numpy_dtype_promotion("standard"):

@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _enable_x64()
-    from .._cache import checks_without_callbacks, enable_compilation_cache
+    from .._cache import checks_are_nan, checks_without_callbacks, enable_compilation_cache
     from .._programs import enable_program_cache
 
     # the cache, and (only with it: its one purpose) equinox's checks without host callbacks; the traced programs
@@ -235,20 +235,12 @@ def main(argv: list[str] | None = None) -> int:
     cache = None if getattr(args, "no_cache", False) else enable_compilation_cache()
     if cache is not None and args.command in ("simulate", "montecarlo", "tune", "cost"):
         checks_without_callbacks()  # every one of them reads its failures from the results (codes, a finite J)
-        if _checks_are_nan():
+        if checks_are_nan():
             enable_program_cache(cache)
     try:
         return _run(parser, args)
     finally:
         enable_program_cache(None)
-
-
-def _checks_are_nan() -> bool:
-    try:
-        from equinox import _errors
-    except ImportError:  # pragma: no cover - another equinox layout
-        return False
-    return getattr(_errors, "EQX_ON_ERROR", None) == "nan"
 
 
 def _run(parser, args) -> int:
