@@ -17,13 +17,20 @@ from importlib import resources
 from typing import Any
 
 import equinox as eqx
-import jax.numpy as jnp
+import jax
 import numpy as np
 from jaxtyping import Array, Float
 
 from ._constants import R_EARTH
 from ._io.oem import parse_epoch as parse_epoch  # the epoch of [orbit] is for CCSDS files
 from ._perturbations.atmosphere import ATMOSPHERES
+
+
+def _f64(x) -> Array:
+    """A float64 array from numbers of the file: a transfer, no op-by-op program (``jnp.asarray(x, dtype=...)``
+    compiles a conversion, about 0.1 s the first time in a process)."""
+    return jax.device_put(np.asarray(x, dtype=np.float64))
+
 
 ATTITUDE_MODES = ("free", "lvlh")
 MODELS = ("relative", "absolute", "relative-eci")
@@ -143,7 +150,7 @@ class Tuning(eqx.Module):
     @classmethod
     def default(cls) -> Tuning:
         d = {k: v for k, (_, v) in SCHEMA["tuning"].items()}
-        f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+        f = _f64
         return cls(learning_rate=f(d["learning_rate"]), horizon_s=f(d["horizon_s"]),
                    weight_position=f(d["weight_position"]), weight_attitude=f(d["weight_attitude"]),
                    weight_control=f(d["weight_control"]), steps=d["steps"], samples=d["samples"])
@@ -503,7 +510,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     if not math.isfinite(a * (1.0 + e)):
         raise ctx.fail(perigee_key, f"too large: the orbit's apogee radius overflows float64 (a = {a:.6g} m)")
     deg = math.pi / 180.0
-    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f64 = _f64
     orbit = Orbit(
         semi_major_axis_m=f64(a),
         eccentricity=f64(e),
@@ -664,7 +671,7 @@ def _read_montecarlo(ctx: _Ctx, table) -> MonteCarlo:
         for i, x in enumerate(value if isinstance(value, list) else [value]):
             name = f"montecarlo.dispersion.{key}" + (f"[{i}]" if isinstance(value, list) else "")
             _positive(ctx, name, x, strict=False)
-    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f64 = _f64
     dispersion = Dispersion(**{k: f64(v) for k, v in dt.items()})
     return MonteCarlo(dispersion=dispersion, keep_out_radius_m=None if keep_out is None else f64(keep_out),
                       samples=m["samples"], seed=m["seed"])
@@ -690,7 +697,7 @@ def _relative_state_from_roe_m(ctx: _Ctx, key: str, roe_m: list[float], orbit: O
     if math.sin(inc) == 0.0 and diy != 0.0:
         raise ctx.fail(key, "a diy must be 0 for an equatorial leader (orbit.inclination_deg = 0: the node is "
                             "undefined)")
-    p, v = initial_relative_state(orbit, leader, perturbations, jnp.asarray(roe_m, dtype=jnp.float64))
+    p, v = initial_relative_state(orbit, leader, perturbations, _f64(roe_m))
     p, v = np.asarray(p).tolist(), np.asarray(v).tolist()
     if not all(math.isfinite(c) for c in p + v):
         raise ctx.fail(key, f"gives a non-finite relative state at t = 0 (position {p}, velocity {v})")
@@ -706,7 +713,7 @@ def _read_control(ctx: _Ctx, data: dict):
         return None
     if kind not in CONTROLLERS:
         raise ctx.fail("control.kind", f"unknown controller {_show(kind)} (known: none, {', '.join(CONTROLLERS)})")
-    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f64 = _f64
     gains = {}
     for key in ("kp", "kd"):
         if c[key] is None:
@@ -724,7 +731,7 @@ def _read_control(ctx: _Ctx, data: dict):
 
 def _read_tuning(ctx: _Ctx, table) -> Tuning:
     t = _read_table(ctx, "tuning", table, "tuning")
-    f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f64 = _f64
     for key in ("steps", "samples"):
         if t[key] < (0 if key == "steps" else 1):
             raise ctx.fail(f"tuning.{key}", f"must be >= {0 if key == 'steps' else 1}, got {t[key]}")
