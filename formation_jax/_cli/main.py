@@ -143,13 +143,14 @@ def _simulate(args) -> int:
         traj.to_oem(args.oem, scenario.orbit.epoch, comments=[f"formation-jax simulate {source}"])
         print(f"wrote CCSDS OEM: {os.path.abspath(args.oem)}")
     if not args.no_plots:
-        from ..plots import save_roe_figure, save_trajectory_figures
+        from ..plots._process import of_command
+        from ..plots.roe import roe_figures
+        from ..plots.trajectory import trajectory_figures
 
         ctl = scenario.control
         targets = {} if ctl is None else {"target_position": ctl.position_m, "target_attitude": ctl.attitude}
-        paths = save_trajectory_figures(traj, args.plots, **targets)
-        paths.append(save_roe_figure(scenario, traj, args.plots))
-        for path in paths:
+        figures = trajectory_figures(traj, args.plots, **targets) + roe_figures(scenario, traj, args.plots)
+        for path in of_command(args).write(figures):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0
 
@@ -237,10 +238,19 @@ def main(argv: list[str] | None = None) -> int:
         checks_without_callbacks()  # every one of them reads its failures from the results (codes, a finite J)
         if checks_are_nan():
             enable_program_cache(cache)
+    # the figures are drawn in a second process, started now so that it imports matplotlib while this one solves
+    # (formation_jax.plots._process); without it they are drawn here
+    args.figure_process = None
+    if args.command in ("simulate", "montecarlo") and not args.no_plots:
+        from ..plots._process import FigureProcess
+
+        args.figure_process = FigureProcess.start()
     try:
         return _run(parser, args)
     finally:
         enable_program_cache(None)
+        if args.figure_process is not None:
+            args.figure_process.close()
 
 
 def _run(parser, args) -> int:

@@ -151,8 +151,9 @@ def run(args) -> int:
     print(f"{result.samples} samples in {elapsed:.1f} s on {jax.device_count()} device(s) (compilation included)")
     print(f"wrote results: {os.path.abspath(args.out)}")
     if not args.no_plots:
-        from ..plots import save_montecarlo_figures
+        from ..plots._process import of_command
+        from ..plots.montecarlo import montecarlo_figures
 
-        for path in save_montecarlo_figures(result, args.plots):
+        for path in of_command(args).write(montecarlo_figures(result, args.plots)):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0

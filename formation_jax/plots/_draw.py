@@ -1,0 +1,278 @@
+"""The figures drawn from plain numpy arrays, and the figure process that draws them beside a command.
+
+This file imports only the standard library, numpy and matplotlib, never the package (so never JAX): the
+``formation-jax`` commands run it as a script in a second process (:mod:`formation_jax.plots._process`), started
+when the command starts, which imports matplotlib and draws on the second core while the command imports JAX and
+solves. The package's plotting functions (:mod:`formation_jax.plots.trajectory`, ``roe``, ``montecarlo``) compute
+what a figure shows (with JAX where needed) and call the builders here in their own process.
+
+A figure is named by a *kind* (a key of :data:`BUILDERS`) and the keyword arguments of its builder, all numpy
+arrays, numbers, strings or None: what :func:`render` needs, and what the figure process receives.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import struct
+import sys
+
+import numpy as np
+
+DPI = 120
+"""Resolution of every PNG the package writes."""
+
+
+def _pyplot():
+    # matplotlib itself falls back to Agg when there is no display; nothing to force here
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def time_axis(t):
+    """Seconds, minutes or hours, whichever reads best for the span of ``t``: (values, axis label)."""
+    t = np.asarray(t)
+    if t[-1] >= 3 * 3600:
+        return t / 3600.0, "time [h]"
+    if t[-1] >= 600:
+        return t / 60.0, "time [min]"
+    return t, "time [s]"
+
+
+def sign_continuous(q):
+    """q and -q are the same attitude: for display pick, sample by sample, the sign closest to the previous
+    one (files keep eta >= 0)."""
+    q = np.array(q, copy=True)
+    for i in range(1, q.shape[0]):
+        flip = np.sum(q[i] * q[i - 1], axis=-1) < 0.0
+        q[i][flip] = -q[i][flip]
+    return q
+
+
+def _three_panels(axes_row, t, data, labels, ylabel_fmt, follower_labels):
+    for i, ax in enumerate(axes_row):
+        for j in range(data.shape[1]):
+            ax.plot(t, data[:, j, i], label=follower_labels[j])
+        ax.set_ylabel(ylabel_fmt.format(labels[i]))
+        ax.grid(True, alpha=0.3)
+
+
+def translation(t, p, v, title=None, target_position=None, fig=None):
+    """Relative position and velocity (LVLH), (T, n, 3) each, over the times ``t`` (seed 002 Fig. 3); into the
+    six axes of ``fig`` when given."""
+    plt = _pyplot()
+    t, tlabel = time_axis(t)
+    n = p.shape[1]
+    names = [f"follower {j}" for j in range(n)]
+    fig, axes = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True) if fig is None else (fig, fig.axes)
+    axes = np.asarray(axes).reshape(3, 2)
+    _three_panels(axes[:, 0], t, p, ["x (radial)", "y (along-track)", "z (normal)"], "{} [m]", names)
+    _three_panels(axes[:, 1], t, v, ["dx/dt", "dy/dt", "dz/dt"], "{} [m/s]", names)
+    if target_position is not None:
+        for i, ax in enumerate(axes[:, 0]):
+            ax.axhline(float(np.asarray(target_position)[i]), color="k", ls="--", lw=1, label="target")
+    axes[0, 0].set_title("relative position, LVLH")
+    axes[0, 1].set_title("relative velocity, LVLH")
+    for ax in axes[-1]:
+        ax.set_xlabel(tlabel)
+    if n > 1:
+        axes[0, 0].legend(fontsize="small")
+    fig.suptitle(title or "Relative translation of the follower(s) in the leader's LVLH frame")
+    fig.tight_layout()
+    return fig
+
+
+def rotation(t, q, euler_deg, w, title=None, target_attitude=None, fig=None):
+    """Relative attitude (quaternions (T, n, 4), sign-continuous, and roll-pitch-yaw in degrees (T, n, 3)) and
+    angular velocity (T, n, 3) over the times ``t`` (seed 002 Fig. 4); into the three axes of ``fig`` when
+    given."""
+    plt = _pyplot()
+    t, tlabel = time_axis(t)
+    n = q.shape[1]
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True) if fig is None else (fig, fig.axes)
+    comp = ["eta", "eps1", "eps2", "eps3"]
+    for j in range(n):
+        for i in range(4):
+            axes[0].plot(t, q[:, j, i], label=f"{comp[i]}" + (f" (f{j})" if n > 1 else ""))
+        for i, name in enumerate(["roll", "pitch", "yaw"]):
+            axes[1].plot(t, euler_deg[:, j, i], label=name + (f" (f{j})" if n > 1 else ""))
+        for i, name in enumerate(["x", "y", "z"]):
+            axes[2].plot(t, w[:, j, i], label=f"w_{name}" + (f" (f{j})" if n > 1 else ""))
+    if target_attitude is not None:
+        qd = np.asarray(target_attitude, dtype=float)
+        if np.dot(qd, q[-1, 0]) < 0:  # the sign the display converged to
+            qd = -qd
+        for i in range(4):
+            axes[0].axhline(qd[i], color=f"C{i}", ls="--", lw=1)
+    axes[0].set_ylabel("q_{lb,fb} [-] (sign continuous)")
+    axes[1].set_ylabel("roll, pitch, yaw [deg] (unwrapped)")
+    axes[2].set_ylabel("omega^{fb}_{lb,fb} [rad/s]")
+    axes[2].set_xlabel(tlabel)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small", ncol=4)
+    axes[0].set_title("relative attitude (follower body relative to leader body) and angular velocity")
+    fig.suptitle(title or "Relative rotation of the follower(s)")
+    fig.tight_layout()
+    return fig
+
+
+def _vector_panel(ax, xy, names, xlabel, ylabel, title):
+    """One square panel: each follower's 2-vector over time, the start (circle) and the end (square) marked."""
+    for j in range(xy.shape[1]):
+        line, = ax.plot(xy[:, j, 0], xy[:, j, 1], label=names[j])
+        ax.plot(xy[0, j, 0], xy[0, j, 1], "o", color=line.get_color(), ms=5)
+        ax.plot(xy[-1, j, 0], xy[-1, j, 1], "s", color=line.get_color(), ms=5)
+    ax.plot([], [], "ko", ms=5, label="start")
+    ax.plot([], [], "ks", ms=5, label="end")
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.axvline(0.0, color="0.6", lw=0.8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_box_aspect(1.0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+
+
+def roe(t, d, margin, title=None):
+    """Relative orbital elements ``d`` (T, n, 6; metres) and the passive-safety margin (T, n) over ``t``: the e
+    and i vectors in square panels, the margin over time."""
+    plt = _pyplot()
+    t, tlabel = time_axis(t)
+    names = [f"follower {j}" for j in range(d.shape[1])]
+    fig = plt.figure(figsize=(13, 4.6))
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.0, 1.0, 1.4))
+    ax_e, ax_i, ax_m = (fig.add_subplot(grid[0, k]) for k in range(3))
+    _vector_panel(ax_e, d[..., 2:4], names, "a dex [m]", "a dey [m]", "relative eccentricity vector")
+    _vector_panel(ax_i, d[..., 4:6], names, "a dix [m]", "a diy [m]", "relative inclination vector")
+    for j in range(d.shape[1]):
+        ax_m.plot(t, margin[:, j], label=names[j])
+    ax_m.set_xlabel(tlabel)
+    ax_m.set_ylabel("min radial-normal separation [m]")
+    ax_m.set_title("passive-safety margin (linear model)")
+    ax_m.set_ylim(bottom=0.0)
+    ax_m.grid(True, alpha=0.3)
+    ax_e.legend(fontsize="small")
+    fig.suptitle(title or "Relative orbital elements of the follower(s)")
+    fig.tight_layout()
+    return fig
+
+
+def envelopes(t, p5, p50, p95, mean, solved, title=None):
+    """Monte Carlo position errors over ``t``, (T, n) each: the 5-95 % band, median and mean per follower
+    (log scale), of ``solved`` samples."""
+    plt = _pyplot()
+    t, tlabel = time_axis(t)
+    n = p50.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(10, 3.2 * n + 1.0), sharex=True, squeeze=False)
+    for j, ax in enumerate(axes[:, 0]):
+        ax.fill_between(t, p5[:, j], p95[:, j], color="C0", alpha=0.3, label="5-95 %")
+        ax.plot(t, p50[:, j], color="C0", label="median")
+        ax.plot(t, mean[:, j], color="C1", ls="--", label="mean")
+        if np.any(p95[:, j] > 0):
+            ax.set_yscale("log")
+        ax.set_ylabel(f"follower {j}: |p - p_nominal| [m]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize="small", loc="upper left")
+    axes[-1, 0].set_xlabel(tlabel)
+    fig.suptitle(title or f"Dispersion of the relative position about the nominal trajectory ({solved} solved "
+                          "samples)")
+    fig.tight_layout()
+    return fig
+
+
+def scatter(dp, p_nominal, t_final, title=None):
+    """Final relative positions of the solved samples as offsets ``dp`` (S, n, 3) from the nominal final
+    position ``p_nominal`` (n, 3), three LVLH projections."""
+    plt = _pyplot()
+    n = p_nominal.shape[0]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6))
+    labels = ["x - x_nominal (radial) [m]", "y - y_nominal (along-track) [m]", "z - z_nominal (normal) [m]"]
+    for ax, (i, k) in zip(axes, ((1, 0), (1, 2), (0, 2)), strict=True):
+        for j in range(n):
+            ax.scatter(dp[:, j, i], dp[:, j, k], s=6, alpha=0.5, color=f"C{j}",
+                       label=f"follower {j}" if n > 1 else "samples")
+        ax.plot(0.0, 0.0, "kx", ms=9, mew=2, label="nominal")
+        ax.set_xlabel(labels[i])
+        ax.set_ylabel(labels[k])
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize="small")
+    nominal = "; ".join(f"[{', '.join(f'{x:.6g}' for x in p_nominal[j])}] m" for j in range(n))
+    fig.suptitle(title or f"Final relative position in LVLH at t = {float(t_final):g} s about the nominal "
+                          f"{nominal} ({dp.shape[0]} solved samples)")
+    fig.tight_layout()
+    return fig
+
+
+BUILDERS = {"translation": translation, "rotation": rotation, "roe": roe, "envelopes": envelopes,
+            "scatter": scatter}
+
+
+def png_bytes(fig) -> bytes:
+    """``fig`` as a PNG at :data:`DPI`."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    return buf.getvalue()
+
+
+def render(kind: str, kwargs: dict) -> bytes:
+    """Draw the figure ``kind`` from ``kwargs`` and return its PNG bytes (the figure is closed)."""
+    fig = BUILDERS[kind](**kwargs)
+    try:
+        return png_bytes(fig)
+    finally:
+        _pyplot().close(fig)
+
+
+# the figure process's protocol, on its standard input and output: messages of an 8-byte length and a pickle.
+# In: (kind, kwargs), or None to stop. Out: ("ready", None) once matplotlib is imported, then per figure
+# ("png", bytes) or ("error", "Type: message").
+
+def send(stream, message) -> None:
+    """Write one message (a picklable object) to the binary ``stream``."""
+    blob = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(struct.pack("<Q", len(blob)) + blob)
+    stream.flush()
+
+
+def receive(stream):
+    """Read one message from the binary ``stream``; EOFError when it is closed."""
+    head = stream.read(8)
+    if len(head) < 8:
+        raise EOFError("the other process closed the stream")
+    (size,) = struct.unpack("<Q", head)
+    blob = stream.read(size)
+    if len(blob) < size:
+        raise EOFError("the other process closed the stream")
+    return pickle.loads(blob)
+
+
+def _serve() -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, whatever display the command's terminal has
+    _pyplot()
+    # the protocol on a private copy of standard output; anything printed (by Python or C) goes to stderr
+    stdout = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    stdin = sys.stdin.buffer
+    send(stdout, ("ready", None))
+    while True:
+        try:
+            job = receive(stdin)
+        except EOFError:
+            return 0
+        if job is None:
+            return 0
+        kind, kwargs = job
+        try:
+            send(stdout, ("png", render(kind, kwargs)))
+        except Exception as err:  # reported to the command, which draws it itself and shows the error then
+            send(stdout, ("error", f"{type(err).__name__}: {err}"))
+
+
+if __name__ == "__main__":
+    sys.exit(_serve())

@@ -1,0 +1,58 @@
+"""The commands' figure process (``formation_jax.plots._process``): the same files as drawing in-process, and
+drawing in-process whenever the child is missing, dies or fails."""
+
+import numpy as np
+import pytest
+
+from formation_jax.plots._process import FigureProcess
+from formation_jax.plots.trajectory import write_figures
+
+
+def _figures(tmp_path, name):
+    t = np.linspace(0.0, 900.0, 16)
+    p = np.stack([np.sin(t / 100.0), np.cos(t / 100.0), 0.1 * t], axis=-1)[:, None, :]
+    d = np.concatenate([p, 2.0 * p], axis=-1)
+    return [("translation", {"t": t, "p": p, "v": 0.01 * p, "title": "T", "target_position": np.zeros(3)},
+             str(tmp_path / name / "a.png")),
+            ("roe", {"t": t, "d": d, "margin": np.abs(p[..., 0]), "title": None}, str(tmp_path / name / "b.png"))]
+
+
+def test_the_child_writes_what_this_process_draws(tmp_path):
+    here = write_figures(_figures(tmp_path, "here"))
+    proc = FigureProcess.start()
+    try:
+        assert proc._alive()
+        there = proc.write(_figures(tmp_path, "child"))
+    finally:
+        proc.close()
+    for a, b in zip(here, there, strict=True):
+        png = open(b, "rb").read()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and png == open(a, "rb").read()
+
+
+def test_a_dead_child_is_replaced_by_this_process(tmp_path):
+    proc = FigureProcess.start()
+    proc._proc.kill()
+    proc._proc.wait()
+    paths = proc.write(_figures(tmp_path, "dead"))
+    assert [open(p, "rb").read()[:4] for p in paths] == [b"\x89PNG"] * 2
+    here = write_figures(_figures(tmp_path, "here"))
+    assert all(open(a, "rb").read() == open(b, "rb").read() for a, b in zip(paths, here, strict=True))
+
+
+def test_an_error_in_the_child_is_raised_here(tmp_path):
+    bad = [("translation", {"t": np.zeros(3), "p": np.zeros((2, 1, 3)), "v": np.zeros((3, 1, 3))},
+            str(tmp_path / "x.png"))]
+    proc = FigureProcess.start()
+    try:
+        with pytest.raises(ValueError):  # matplotlib's own message about the shapes, from this process
+            proc.write(bad)
+        assert not (tmp_path / "x.png").exists()
+        assert proc.write(_figures(tmp_path, "after"))  # the child still serves the next figures
+    finally:
+        proc.close()
+
+
+def test_no_child_draws_here(tmp_path):
+    paths = FigureProcess(None).write(_figures(tmp_path, "none"))
+    assert all(open(p, "rb").read()[:4] == b"\x89PNG" for p in paths)
