@@ -125,9 +125,12 @@ def cached_program(fn: Callable, name: str) -> Callable:
     called with concrete arrays while the cache is on, the traced program comes from disk (module docstring);
     otherwise ``fn`` itself runs. ``name`` (unique in the package) is part of the key.
 
-    The wrapper's ``precompile(*args)`` (arrays or ``jax.ShapeDtypeStruct`` in place of them) traces or reads the
-    program and compiles it ahead of its first call, for instance in a background thread while another program
-    runs: the executable goes to the compilation cache, where the first call finds it. Returns whether it did."""
+    The wrapper's ``precompile(*args, traced=None)`` (arrays or ``jax.ShapeDtypeStruct`` in place of them) traces
+    or reads the program and compiles it ahead of its first call, for instance in a background thread while another
+    program runs: the executable goes to the compilation cache, where the first call finds it. Returns whether it
+    did. ``traced`` (a ``threading.Event``) is set once the program is traced (or it gave up): tracing holds the GIL,
+    XLA's compilation does not, so a caller that waits for it before tracing another program has both compiling
+    on two cores rather than both tracing on one."""
     memory: dict[str, _Entry] = {}
 
     def lookup(args):
@@ -166,20 +169,26 @@ def cached_program(fn: Callable, name: str) -> Callable:
         entry, dynamic = found
         return jax.tree.unflatten(entry.out_tree, entry.call(*dynamic))
 
-    def precompile(*args) -> bool:
-        if _state["dir"] is None:
-            return False
-        import jax
-
+    def precompile(*args, traced=None) -> bool:
         try:
-            found = lookup(args)
-            if found is None:
+            if _state["dir"] is None:
                 return False
-            entry, dynamic = found
-            entry.call.lower(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic]).compile()
-        except Exception:  # only an accelerator: the first call compiles as it would have
-            return False
-        return True
+            import jax
+
+            try:
+                found = lookup(args)
+                if found is None:
+                    return False
+                if traced is not None:
+                    traced.set()
+                entry, dynamic = found
+                entry.call.lower(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic]).compile()
+            except Exception:  # only an accelerator: the first call compiles as it would have
+                return False
+            return True
+        finally:
+            if traced is not None:
+                traced.set()
 
     wrapper.uncached = fn  # type: ignore[attr-defined]
     wrapper.precompile = precompile  # type: ignore[attr-defined]

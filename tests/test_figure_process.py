@@ -17,11 +17,12 @@ def _figures(tmp_path, name):
             ("roe", {"t": t, "d": d, "margin": np.abs(p[..., 0]), "title": None}, str(tmp_path / name / "b.png"))]
 
 
-def test_the_child_writes_what_this_process_draws(tmp_path):
+@pytest.mark.parametrize("bytecode", [False, True])
+def test_the_child_writes_what_this_process_draws(tmp_path, bytecode):
     here = write_figures(_figures(tmp_path, "here"))
-    proc = FigureProcess.start()
+    proc = FigureProcess.start(tmp_path / "cache" if bytecode else None)
     try:
-        assert proc._alive()
+        assert proc._children and all(c.alive() for c in proc._children)
         there = proc.write(_figures(tmp_path, "child"))
     finally:
         proc.close()
@@ -32,8 +33,9 @@ def test_the_child_writes_what_this_process_draws(tmp_path):
 
 def test_a_dead_child_is_replaced_by_this_process(tmp_path):
     proc = FigureProcess.start()
-    proc._proc.kill()
-    proc._proc.wait()
+    for child in proc._children:
+        child.proc.kill()
+        child.proc.wait()
     paths = proc.write(_figures(tmp_path, "dead"))
     assert [open(p, "rb").read()[:4] for p in paths] == [b"\x89PNG"] * 2
     here = write_figures(_figures(tmp_path, "here"))
@@ -54,5 +56,5 @@ def test_an_error_in_the_child_is_raised_here(tmp_path):
 
 
 def test_no_child_draws_here(tmp_path):
-    paths = FigureProcess(None).write(_figures(tmp_path, "none"))
+    paths = FigureProcess().write(_figures(tmp_path, "none"))
     assert all(open(p, "rb").read()[:4] == b"\x89PNG" for p in paths)

@@ -60,6 +60,7 @@ The minimum separation is the continuous-time closest approach, searched in ever
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
 import os
 import sys
@@ -445,9 +446,18 @@ def _statistics(err_T: np.ndarray, ok: np.ndarray, shape: tuple) -> dict[str, np
     if e.shape[1] == 0:
         nan = np.full(shape, np.nan)
         return {s: nan for s in _STATS}
-    mean, std = e.mean(axis=1).reshape(shape), e.std(axis=1).reshape(shape)
-    p5, p50, p95 = np.percentile(e, [5.0, 50.0, 95.0], axis=1, overwrite_input=True).reshape((3,) + shape)
-    return {"mean": mean, "std": std, "p5": p5, "p50": p50, "p95": p95}
+    # a few rows at a time: each row's reductions are the same, but the temporaries stay small (one 66 MB
+    # temporary for 126 outputs x 65536 samples took 1 s of fresh pages at times, against 30 ms)
+    mean, std, pct = np.empty(e.shape[0]), np.empty(e.shape[0]), np.empty((3, e.shape[0]))
+    for lo in range(0, e.shape[0], _STAT_ROWS):
+        block = e[lo:lo + _STAT_ROWS]
+        mean[lo:lo + _STAT_ROWS], std[lo:lo + _STAT_ROWS] = block.mean(axis=1), block.std(axis=1)
+        pct[:, lo:lo + _STAT_ROWS] = np.percentile(block, [5.0, 50.0, 95.0], axis=1, overwrite_input=True)
+    p5, p50, p95 = pct.reshape((3,) + shape)
+    return {"mean": mean.reshape(shape), "std": std.reshape(shape), "p5": p5, "p50": p50, "p95": p95}
+
+
+_STAT_ROWS = 8
 
 
 def shared_stepping_refusal(scenario: Scenario) -> str | None:
@@ -611,11 +621,21 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     warm = None
     if n_chunks > len(done) and jax.process_count() == 1 and program_cache_directory() is not None:
         # the commands, with both caches on: compile the chunk's program in the background while the nominal
-        # trajectory is traced, compiled and solved (XLA compiles without the GIL: two programs on two cores)
+        # trajectory is traced, compiled and solved (XLA compiles without the GIL: two programs on two cores). The
+        # chunk is traced first, alone: tracing holds the GIL, so two programs traced at once take as long as both
         shape = (output_times(scenario).shape[0], scenario.followers.count, 3)
-        warm = threading.Thread(target=_run_chunk_cached.precompile, daemon=True,
-                                args=chunk_args(jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0)))
+        traced = threading.Event()
+
+        def precompile():
+            try:
+                _run_chunk_cached.precompile(*chunk_args(jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0)),
+                                             traced=traced)
+            finally:
+                traced.set()
+
+        warm = threading.Thread(target=precompile, daemon=True)
         warm.start()
+        traced.wait()
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)
     nominal_p = nominal.p
     if warm is not None:
@@ -625,8 +645,11 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         # them as replicated over the global mesh
         scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
 
-    def dispatch(c):
-        return _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))
+    def solve(c):  # one chunk, solved and on the host
+        out = _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))
+        if jax.process_count() > 1:
+            return {k: _to_host(v) for k, v in out.items()}
+        return jax.device_get(out)  # every field's copy started at once
 
     def take(c):
         return min(chunk, samples - c * chunk)
@@ -657,17 +680,19 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     for c, part in done.items():
         place(c, part)
     todo = [c for c in range(n_chunks) if c not in done]
-    pending = dispatch(todo[0]) if todo else None
-    for i, c in enumerate(todo):
-        # dispatch the next chunk before waiting on this one, so the host work overlaps the solve
-        following = dispatch(todo[i + 1]) if i + 1 < len(todo) else None
-        part = {k: _to_host(v) for k, v in pending.items()}
-        pending = following
-        if store is not None:
-            store.save(c, part)
-        place(c, part)
-        if bar is not None:
-            bar.update(take(c))
+    # the chunks are solved one after the other by a second thread (a call of the program returns when it is done
+    # on the CPU, and runs without the GIL), so that this one keeps, places and reports each chunk while the next
+    # one is solved
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as solver_thread:
+        pending = solver_thread.submit(solve, todo[0]) if todo else None
+        for i, c in enumerate(todo):
+            part = pending.result()
+            pending = solver_thread.submit(solve, todo[i + 1]) if i + 1 < len(todo) else None
+            if store is not None:
+                store.save(c, part)
+            place(c, part)
+            if bar is not None:
+                bar.update(take(c))
     if bar is not None:
         bar.close()
 

@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("simulate", "montecarlo") and not args.no_plots:
         from ..plots._process import FigureProcess
 
-        args.figure_process = FigureProcess.start()
+        args.figure_process = FigureProcess.start(cache)
     try:
         return _run(parser, args)
     finally:

@@ -1,14 +1,19 @@
-"""A second process that draws a command's figures: :class:`FigureProcess`.
+"""Child processes that draw a command's figures: :class:`FigureProcess`.
 
 Importing matplotlib and drawing three figures takes about as long as the rest of a warm ``formation-jax simulate``
 (``benchmarks/commands.py``), and one Python process cannot draw on two cores (matplotlib holds the GIL). So the
-commands start :mod:`formation_jax.plots._draw` as a script in a child process the moment they start: it imports
-matplotlib on the second core while the command imports JAX and solves, then draws the figures it is sent while
-the command writes its other files. The PNG bytes come back and the command writes them (atomically, like every
-file of the package).
+commands start :mod:`formation_jax.plots._draw` as a script in child processes the moment they start (one per
+core, two at most): they import matplotlib on the other cores while the command imports JAX and solves, then draw
+the figures they are sent, in parallel, while the command writes its other files. The PNG bytes come back and
+the command writes them (atomically, like every file of the package).
 
-It is only an accelerator: if the child cannot start, dies, stops answering or reports an error, the command
-draws the figure itself (so a real error is raised there, with its traceback), and the files are the same.
+Where Python is told not to write bytecode (``PYTHONDONTWRITEBYTECODE``, so matplotlib is compiled from source at
+every import) and the command has its cache directory, the children keep their bytecode in ``pycache/`` there
+(``PYTHONPYCACHEPREFIX``): the second command imports matplotlib three times faster, and nothing is written
+beside the installed packages.
+
+It is only an accelerator: if a child cannot start, dies, stops answering or reports an error, the command draws
+the figure itself (so a real error is raised there, with its traceback), and the files are the same.
 """
 
 from __future__ import annotations
@@ -27,72 +32,49 @@ __all__ = ["FigureProcess", "of_command"]
 
 TIMEOUT_S = 120.0
 """The longest wait for one figure before the command draws it itself."""
+CHILDREN = 2
+"""At most this many children (and no more than the usable cores)."""
 
 
-class FigureProcess:
-    """The figure process of one command: :meth:`start` it early, :meth:`write` the figures at the end."""
+class _Child:
+    """One child process and the thread that reads its replies."""
 
-    def __init__(self, proc: subprocess.Popen | None):
-        self._proc = proc
-        self._replies: queue.Queue = queue.Queue()
-        if proc is not None:
-            threading.Thread(target=self._read, daemon=True).start()
-
-    @classmethod
-    def start(cls) -> FigureProcess:
-        """Start the child (never raises: without it the figures are drawn in this process)."""
-        env = dict(os.environ, MPLBACKEND="Agg")
-        try:
-            # -P: the script's folder (this package's plots/) is not put on sys.path
-            proc = subprocess.Popen([sys.executable, "-P", _draw.__file__], stdin=subprocess.PIPE,
-                                    stdout=subprocess.PIPE, env=env)
-        except (OSError, ValueError):
-            proc = None
-        return cls(proc)
+    def __init__(self, env):
+        # -P: the script's folder (this package's plots/) is not put on sys.path
+        self.proc = subprocess.Popen([sys.executable, "-P", _draw.__file__], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, env=env)
+        self.replies: queue.Queue = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         try:
             while True:
-                self._replies.put(_draw.receive(self._proc.stdout))
+                self.replies.put(_draw.receive(self.proc.stdout))
         except Exception:  # EOF or a broken stream: the child is gone
-            self._replies.put(None)
+            self.replies.put(None)
 
-    def _alive(self) -> bool:
-        return self._proc is not None and self._proc.poll() is None
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
 
-    def write(self, figures: list[tuple[str, dict, str]]) -> list[str]:
-        """Draw every (kind, arrays, path) and write it atomically; returns the paths."""
-        sent = 0
-        if self._alive():
-            def feed():  # a thread: a large job fills the pipe while the child writes a reply
-                try:
-                    for kind, kwargs, _ in figures:
-                        _draw.send(self._proc.stdin, (kind, kwargs))
-                except OSError:
-                    pass
-
-            threading.Thread(target=feed, daemon=True).start()
-            sent = len(figures)
-        paths = []
-        for i, (kind, kwargs, path) in enumerate(figures):
-            png = self._reply() if i < sent else None
-            if png is None:  # no child, or it failed on this figure: draw it here
-                write_figures([(kind, kwargs, path)])
-            else:
-                os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-                with atomic_open(path, "wb") as fh:
-                    fh.write(png)
-            paths.append(path)
-        return paths
-
-    def _reply(self) -> bytes | None:
-        while self._proc is not None:
+    def feed(self, jobs) -> None:
+        def run():  # a thread: a large job fills the pipe while the child writes a reply
             try:
-                message = self._replies.get(timeout=TIMEOUT_S)
+                for kind, kwargs in jobs:
+                    _draw.send(self.proc.stdin, (kind, kwargs))
+            except (OSError, ValueError):
+                pass
+
+        threading.Thread(target=run, daemon=True).start()
+
+    def reply(self) -> bytes | None:
+        """The next figure's PNG bytes, or None (the child failed on it, is gone or timed out)."""
+        while self.proc is not None:
+            try:
+                message = self.replies.get(timeout=TIMEOUT_S)
             except queue.Empty:
                 self.close()
                 return None
-            if message is None:  # the child is gone
+            if message is None:
                 self.close()
                 return None
             tag, value = message
@@ -103,8 +85,7 @@ class FigureProcess:
         return None
 
     def close(self) -> None:
-        """Stop the child (idempotent)."""
-        proc, self._proc = self._proc, None
+        proc, self.proc = self.proc, None
         if proc is None:
             return
         try:
@@ -115,7 +96,58 @@ class FigureProcess:
             proc.kill()
 
 
+class FigureProcess:
+    """The figure children of one command: :meth:`start` them early, :meth:`write` the figures at the end."""
+
+    def __init__(self, children: list[_Child] | None = None):
+        self._children = list(children or [])
+
+    @classmethod
+    def start(cls, cache_dir: str | os.PathLike | None = None) -> FigureProcess:
+        """Start the children (never raises: without them the figures are drawn in this process); ``cache_dir``:
+        the command's cache directory, for their bytecode (module docstring)."""
+        env = dict(os.environ, MPLBACKEND="Agg")
+        if cache_dir is not None and sys.flags.dont_write_bytecode:
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = os.path.join(os.fspath(cache_dir), "pycache")
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            cores = os.cpu_count() or 1
+        children = []
+        for _ in range(max(1, min(CHILDREN, cores))):
+            try:
+                children.append(_Child(env))
+            except (OSError, ValueError):
+                break
+        return cls(children)
+
+    def write(self, figures: list[tuple[str, dict, str]]) -> list[str]:
+        """Draw every (kind, arrays, path) and write it atomically; returns the paths. Figure i goes to child
+        i mod (live children)."""
+        live = [c for c in self._children if c.alive()]
+        owner = [live[i % len(live)] if live else None for i in range(len(figures))]
+        for child in live:
+            child.feed([(kind, kwargs) for (kind, kwargs, _), o in zip(figures, owner, strict=True) if o is child])
+        paths = []
+        for (kind, kwargs, path), child in zip(figures, owner, strict=True):
+            png = None if child is None else child.reply()
+            if png is None:  # no child, or it failed on this figure: draw it here
+                write_figures([(kind, kwargs, path)])
+            else:
+                os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+                with atomic_open(path, "wb") as fh:
+                    fh.write(png)
+            paths.append(path)
+        return paths
+
+    def close(self) -> None:
+        """Stop the children (idempotent)."""
+        for child in self._children:
+            child.close()
+
+
 def of_command(args) -> FigureProcess:
-    """The figure process a command started (``args.figure_process``, :func:`formation_jax._cli.main.main`), or
+    """The figure children a command started (``args.figure_process``, :func:`formation_jax._cli.main.main`), or
     drawing in this process where it has none."""
-    return getattr(args, "figure_process", None) or FigureProcess(None)
+    return getattr(args, "figure_process", None) or FigureProcess()
