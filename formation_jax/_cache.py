@@ -108,3 +108,28 @@ def checks_are_nan() -> bool:
     except ImportError:  # pragma: no cover - another equinox layout
         return False
     return getattr(_errors, "EQX_ON_ERROR", None) == "nan"
+
+
+def bytecode_directory(cache: str | os.PathLike) -> str:
+    """Where the commands keep Python bytecode when Python is told not to write it beside the sources
+    (:func:`keep_bytecode`)."""
+    return os.path.join(os.fspath(cache), "pycache")
+
+
+def keep_bytecode(cache: str | os.PathLike | None):
+    """Where Python writes no bytecode (``PYTHONDONTWRITEBYTECODE`` or ``-B``: every module imported is compiled
+    from source again, 0.4 s for the ``scipy.linalg`` that JAX imports to run a kept program), keep the bytecode of
+    the modules this process imports from now on in the cache, ``pycache/`` (``sys.pycache_prefix``): nothing is
+    written beside the installed packages. Returns a function that restores both settings (None: nothing
+    changed, for instance with the cache off or bytecode written normally)."""
+    import sys
+
+    if cache is None or not sys.dont_write_bytecode:
+        return None
+    before = sys.dont_write_bytecode, sys.pycache_prefix
+    sys.pycache_prefix, sys.dont_write_bytecode = bytecode_directory(cache), False
+
+    def restore():
+        sys.dont_write_bytecode, sys.pycache_prefix = before
+
+    return restore

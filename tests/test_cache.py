@@ -67,6 +67,29 @@ def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
     assert programs(cache) == traced  # nor traced
 
 
+def test_bytecode_is_kept_in_the_cache_only_where_python_writes_none(tmp_path, monkeypatch):
+    from formation_jax._cache import keep_bytecode
+
+    assert keep_bytecode(None) is None
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)
+    assert keep_bytecode(tmp_path) is None and sys.pycache_prefix is None  # bytecode is written normally
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    monkeypatch.setattr(sys, "pycache_prefix", None)
+    restore = keep_bytecode(tmp_path)
+    assert sys.pycache_prefix == str(tmp_path / "pycache") and not sys.dont_write_bytecode
+    module = tmp_path / "src" / "kept_module_for_the_test.py"
+    module.parent.mkdir()
+    module.write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(module.parent))
+    import kept_module_for_the_test  # noqa: F401
+
+    restore()
+    assert sys.pycache_prefix is None and sys.dont_write_bytecode
+    assert list((tmp_path / "pycache").rglob("kept_module_for_the_test*.pyc"))  # in the cache
+    assert not (module.parent / "__pycache__").exists()  # and nothing beside the source
+    sys.modules.pop("kept_module_for_the_test", None)
+
+
 def test_no_cache_and_off_give_the_same_bytes(first):
     tmp, cache, csv, _, _ = first
     assert run(tmp, cache, "--no-cache")[0] == csv  # the plain jitted program: the same bytes

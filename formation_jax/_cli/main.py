@@ -228,12 +228,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _enable_x64()
-    from .._cache import checks_are_nan, checks_without_callbacks, enable_compilation_cache
+    from .._cache import checks_are_nan, checks_without_callbacks, enable_compilation_cache, keep_bytecode
     from .._programs import enable_program_cache
 
     # the cache, and (only with it: its one purpose) equinox's checks without host callbacks; the traced programs
-    # are then kept too (formation_jax._programs)
+    # are then kept too (formation_jax._programs), and bytecode where Python writes none beside the sources
     cache = None if getattr(args, "no_cache", False) else enable_compilation_cache()
+    restore_bytecode = keep_bytecode(cache)
     if cache is not None and args.command in ("simulate", "montecarlo", "tune", "cost"):
         checks_without_callbacks()  # every one of them reads its failures from the results (codes, a finite J)
         if checks_are_nan():
@@ -251,6 +252,8 @@ def main(argv: list[str] | None = None) -> int:
         enable_program_cache(None)
         if args.figure_process is not None:
             args.figure_process.close()
+        if restore_bytecode is not None:
+            restore_bytecode()
 
 
 def _run(parser, args) -> int:

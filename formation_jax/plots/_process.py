@@ -106,10 +106,12 @@ class FigureProcess:
     def start(cls, cache_dir: str | os.PathLike | None = None) -> FigureProcess:
         """Start the children (never raises: without them the figures are drawn in this process); ``cache_dir``:
         the command's cache directory, for their bytecode (module docstring)."""
+        from .._cache import bytecode_directory
+
         env = dict(os.environ, MPLBACKEND="Agg")
         if cache_dir is not None and sys.flags.dont_write_bytecode:
             env.pop("PYTHONDONTWRITEBYTECODE", None)
-            env["PYTHONPYCACHEPREFIX"] = os.path.join(os.fspath(cache_dir), "pycache")
+            env["PYTHONPYCACHEPREFIX"] = bytecode_directory(cache_dir)
         try:
             cores = len(os.sched_getaffinity(0))
         except (AttributeError, OSError):
