@@ -87,6 +87,10 @@ def _simulate(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.max_steps is not None and args.max_steps <= 0:
         raise CommandError("--max-steps must be > 0")
+    if not args.no_plots:  # the figure processes import matplotlib while this one solves
+        from ..plots._process import start_for_command
+
+        start_for_command(args)
     progress = None
     if args.progress and not args.no_progress:  # simulated seconds and orbits
         import math
@@ -239,13 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         checks_without_callbacks()  # every one of them reads its failures from the results (codes, a finite J)
         if checks_are_nan():
             enable_program_cache(cache)
-    # the figures are drawn in a second process, started now so that it imports matplotlib while this one solves
-    # (formation_jax.plots._process); without it they are drawn here
-    args.figure_process = None
-    if args.command in ("simulate", "montecarlo") and not args.no_plots:
-        from ..plots._process import FigureProcess
-
-        args.figure_process = FigureProcess.start(cache)
+    args.cache_dir, args.figure_process = cache, None  # the figure processes: formation_jax.plots._process
     try:
         return _run(parser, args)
     finally:

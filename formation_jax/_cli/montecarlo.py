@@ -132,6 +132,10 @@ def run(args) -> int:
         checkpoint = args.checkpoint if args.checkpoint is not None else os.path.abspath(args.out) + ".partial"
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
+    if not args.no_plots and jax.process_index() == 0:  # the figure processes import matplotlib meanwhile
+        from ..plots._process import start_for_command
+
+        start_for_command(args)
     t0 = time.perf_counter()
     try:
         result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,

@@ -28,7 +28,7 @@ from .._io.atomic import atomic_open
 from . import _draw
 from .trajectory import write_figures
 
-__all__ = ["FigureProcess", "of_command"]
+__all__ = ["FigureProcess", "of_command", "start_for_command"]
 
 TIMEOUT_S = 120.0
 """The longest wait for one figure before the command draws it itself."""
@@ -149,7 +149,14 @@ class FigureProcess:
             child.close()
 
 
+def start_for_command(args) -> FigureProcess:
+    """Start a command's figure processes once its input is checked (``args.cache_dir``: its cache directory),
+    kept as ``args.figure_process`` for :func:`of_command`; the command closes them when it ends."""
+    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None))
+    return args.figure_process
+
+
 def of_command(args) -> FigureProcess:
-    """The figure children a command started (``args.figure_process``, :func:`formation_jax._cli.main.main`), or
-    drawing in this process where it has none."""
+    """The figure children a command started (:func:`start_for_command`), or drawing in this process where it has
+    none."""
     return getattr(args, "figure_process", None) or FigureProcess()
