@@ -681,18 +681,32 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         place(c, part)
     todo = [c for c in range(n_chunks) if c not in done]
     # the chunks are solved one after the other by a second thread (a call of the program returns when it is done
-    # on the CPU, and runs without the GIL), so that this one keeps, places and reports each chunk while the next
-    # one is solved
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as solver_thread:
+    # on the CPU, and runs without the GIL), so that this one places and reports each chunk while the next one is
+    # solved; a third writes the checkpoint files (each is written whole and synced to disk: waiting, mostly)
+    failed: list[BaseException] = []
+
+    def keep(c, part):  # after a failed write no later chunk is written: the files on disk stay a prefix
+        if not failed:
+            try:
+                store.save(c, part)
+            except BaseException as err:
+                failed.append(err)
+
+    with (concurrent.futures.ThreadPoolExecutor(max_workers=1) as solver_thread,
+          concurrent.futures.ThreadPoolExecutor(max_workers=1) as writer_thread):
         pending = solver_thread.submit(solve, todo[0]) if todo else None
         for i, c in enumerate(todo):
             part = pending.result()
+            if failed:  # a checkpoint that cannot be written stops the campaign, as soon as it is known
+                break
             pending = solver_thread.submit(solve, todo[i + 1]) if i + 1 < len(todo) else None
             if store is not None:
-                store.save(c, part)
+                writer_thread.submit(keep, c, part)
             place(c, part)
             if bar is not None:
                 bar.update(take(c))
+    if failed:
+        raise failed[0]
     if bar is not None:
         bar.close()
 
