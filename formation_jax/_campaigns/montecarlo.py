@@ -449,15 +449,13 @@ def _statistics(err_T: np.ndarray, ok: np.ndarray, shape: tuple) -> dict[str, np
     # a few rows at a time: each row's reductions are the same, but the temporaries stay small (one 66 MB
     # temporary for 126 outputs x 65536 samples took 1 s of fresh pages at times, against 30 ms)
     mean, std, pct = np.empty(e.shape[0]), np.empty(e.shape[0]), np.empty((3, e.shape[0]))
-    for lo in range(0, e.shape[0], _STAT_ROWS):
-        block = e[lo:lo + _STAT_ROWS]
-        mean[lo:lo + _STAT_ROWS], std[lo:lo + _STAT_ROWS] = block.mean(axis=1), block.std(axis=1)
-        pct[:, lo:lo + _STAT_ROWS] = np.percentile(block, [5.0, 50.0, 95.0], axis=1, overwrite_input=True)
+    rows = 8
+    for lo in range(0, e.shape[0], rows):
+        block = e[lo:lo + rows]
+        mean[lo:lo + rows], std[lo:lo + rows] = block.mean(axis=1), block.std(axis=1)
+        pct[:, lo:lo + rows] = np.percentile(block, [5.0, 50.0, 95.0], axis=1, overwrite_input=True)
     p5, p50, p95 = pct.reshape((3,) + shape)
     return {"mean": mean.reshape(shape), "std": std.reshape(shape), "p5": p5, "p50": p50, "p95": p95}
-
-
-_STAT_ROWS = 8
 
 
 def shared_stepping_refusal(scenario: Scenario) -> str | None:
@@ -624,16 +622,10 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         # trajectory is traced, compiled and solved (XLA compiles without the GIL: two programs on two cores). The
         # chunk is traced first, alone: tracing holds the GIL, so two programs traced at once take as long as both
         shape = (output_times(scenario).shape[0], scenario.followers.count, 3)
-        traced = threading.Event()
-
-        def precompile():
-            try:
-                _run_chunk_cached.precompile(*chunk_args(jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0)),
-                                             traced=traced)
-            finally:
-                traced.set()
-
-        warm = threading.Thread(target=precompile, daemon=True)
+        traced = threading.Event()  # set by precompile once traced, or once it gave up
+        warm = threading.Thread(target=_run_chunk_cached.precompile, daemon=True,
+                                args=chunk_args(jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0)),
+                                kwargs={"traced": traced})
         warm.start()
         traced.wait()
     nominal = simulate(scenario, solver=solver, max_steps=max_steps)

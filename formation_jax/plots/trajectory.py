@@ -18,8 +18,6 @@ FIG_ROTATION = "relative_attitude_angular_velocity.png"
 
 # roll-pitch-yaw as one jitted program (op by op, every operation would be compiled on its own)
 _euler = cached_program(jax.jit(quat_to_euler), "plots.euler")
-_pyplot = _draw._pyplot
-_time_axis = _draw.time_axis
 
 
 def save_figure(fig, path: str | os.PathLike) -> None:
