@@ -150,10 +150,9 @@ class Tuning(eqx.Module):
     @classmethod
     def default(cls) -> Tuning:
         d = {k: v for k, (_, v) in SCHEMA["tuning"].items()}
-        f = _f64
-        return cls(learning_rate=f(d["learning_rate"]), horizon_s=f(d["horizon_s"]),
-                   weight_position=f(d["weight_position"]), weight_attitude=f(d["weight_attitude"]),
-                   weight_control=f(d["weight_control"]), steps=d["steps"], samples=d["samples"])
+        return cls(learning_rate=_f64(d["learning_rate"]), horizon_s=_f64(d["horizon_s"]),
+                   weight_position=_f64(d["weight_position"]), weight_attitude=_f64(d["weight_attitude"]),
+                   weight_control=_f64(d["weight_control"]), steps=d["steps"], samples=d["samples"])
 
 
 SEED_MAX = 2**63
@@ -510,14 +509,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     if not math.isfinite(a * (1.0 + e)):
         raise ctx.fail(perigee_key, f"too large: the orbit's apogee radius overflows float64 (a = {a:.6g} m)")
     deg = math.pi / 180.0
-    f64 = _f64
     orbit = Orbit(
-        semi_major_axis_m=f64(a),
-        eccentricity=f64(e),
-        inclination_rad=f64(o["inclination_deg"] * deg),
-        raan_rad=f64(o["raan_deg"] * deg),
-        arg_perigee_rad=f64(o["arg_perigee_deg"] * deg),
-        true_anomaly_rad=f64(o["true_anomaly_deg"] * deg),
+        semi_major_axis_m=_f64(a),
+        eccentricity=_f64(e),
+        inclination_rad=_f64(o["inclination_deg"] * deg),
+        raan_rad=_f64(o["raan_deg"] * deg),
+        arg_perigee_rad=_f64(o["arg_perigee_deg"] * deg),
+        true_anomaly_rad=_f64(o["true_anomaly_deg"] * deg),
         epoch=_check_epoch(ctx, o["epoch"]),
     )
 
@@ -532,12 +530,12 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
             'must be zero with attitude_mode = "lvlh" (the leader is held fixed relative to LVLH)',
         )
     leader = Leader(
-        mass_kg=f64(_mass(ctx, "leader.mass_kg", lt["mass_kg"])),
-        inertia_kg_m2=f64(_check_inertia(ctx, "leader.inertia_kg_m2", lt["inertia_kg_m2"])),
-        attitude=f64(_check_unit(ctx, "leader.attitude", lt["attitude"])),
-        angular_velocity_rad_s=f64(lt["angular_velocity_rad_s"]),
-        reference_point_body_m=f64(lt["reference_point_body_m"]),
-        drag_area_m2=f64(_positive(ctx, "leader.drag_area_m2", lt["drag_area_m2"], strict=False)),
+        mass_kg=_f64(_mass(ctx, "leader.mass_kg", lt["mass_kg"])),
+        inertia_kg_m2=_f64(_check_inertia(ctx, "leader.inertia_kg_m2", lt["inertia_kg_m2"])),
+        attitude=_f64(_check_unit(ctx, "leader.attitude", lt["attitude"])),
+        angular_velocity_rad_s=_f64(lt["angular_velocity_rad_s"]),
+        reference_point_body_m=_f64(lt["reference_point_body_m"]),
+        drag_area_m2=_f64(_positive(ctx, "leader.drag_area_m2", lt["drag_area_m2"], strict=False)),
         attitude_mode=mode,
     )
 
@@ -549,7 +547,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
             f"unknown atmosphere {_show(pt['atmosphere'])} (known: {', '.join(ATMOSPHERES)})",
         )
     perturbations = Perturbations(
-        drag_coefficient=f64(
+        drag_coefficient=_f64(
             _positive(ctx, "perturbations.drag_coefficient", pt["drag_coefficient"], strict=False)),
         j2=pt["j2"],
         drag=pt["drag"],
@@ -604,7 +602,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         cols["attitude"].append(_check_unit(ctx, f"{pre}.initial.attitude", init["attitude"]))
         cols["angular_velocity_rad_s"].append(init["angular_velocity_rad_s"])
         cols["reference_point_body_m"].append(f["reference_point_body_m"])
-    followers = Followers(**{k: f64(np.asarray(v, dtype=np.float64)) for k, v in cols.items()})
+    followers = Followers(**{k: _f64(np.asarray(v, dtype=np.float64)) for k, v in cols.items()})
 
     for i in range(followers.count):  # the ballistic coefficient C_d A / m of the drag model must be finite
         cd, area, m = pt["drag_coefficient"], cols["drag_area_m2"][i], cols["mass_kg"][i]
@@ -638,7 +636,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         )
     n_out = num_outputs(T, dt)
     simulation = Simulation(
-        duration_s=f64(T), output_step_s=f64(dt), rtol=rtol, atol=atol, num_outputs=n_out,
+        duration_s=_f64(T), output_step_s=_f64(dt), rtol=rtol, atol=atol, num_outputs=n_out,
         max_steps=st["max_steps"], model=st["model"], form=st["form"],
     )
     control = _read_control(ctx, data) if "control" in data else None
@@ -671,9 +669,8 @@ def _read_montecarlo(ctx: _Ctx, table) -> MonteCarlo:
         for i, x in enumerate(value if isinstance(value, list) else [value]):
             name = f"montecarlo.dispersion.{key}" + (f"[{i}]" if isinstance(value, list) else "")
             _positive(ctx, name, x, strict=False)
-    f64 = _f64
-    dispersion = Dispersion(**{k: f64(v) for k, v in dt.items()})
-    return MonteCarlo(dispersion=dispersion, keep_out_radius_m=None if keep_out is None else f64(keep_out),
+    dispersion = Dispersion(**{k: _f64(v) for k, v in dt.items()})
+    return MonteCarlo(dispersion=dispersion, keep_out_radius_m=None if keep_out is None else _f64(keep_out),
                       samples=m["samples"], seed=m["seed"])
 
 
@@ -713,25 +710,23 @@ def _read_control(ctx: _Ctx, data: dict):
         return None
     if kind not in CONTROLLERS:
         raise ctx.fail("control.kind", f"unknown controller {_show(kind)} (known: none, {', '.join(CONTROLLERS)})")
-    f64 = _f64
     gains = {}
     for key in ("kp", "kd"):
         if c[key] is None:
             raise ctx.fail(f"control.{key}", "missing: 6 gains (translation x, y, z then rotation x, y, z)")
         if any(g <= 0.0 for g in c[key]):
             raise ctx.fail(f"control.{key}", f"gains must be > 0, got {c[key]}")
-        gains[key] = f64(c[key])
+        gains[key] = _f64(c[key])
     limits = {}
     for key in ("max_force_N", "max_torque_Nm"):
-        limits[key] = None if c[key] is None else f64(_positive(ctx, f"control.{key}", c[key]))
+        limits[key] = None if c[key] is None else _f64(_positive(ctx, f"control.{key}", c[key]))
     return CONTROLLERS[kind](
-        position_m=f64(c["position_m"]), velocity_m_s=f64(c["velocity_m_s"]),
-        attitude=f64(_check_unit(ctx, "control.attitude", c["attitude"])), **gains, **limits)
+        position_m=_f64(c["position_m"]), velocity_m_s=_f64(c["velocity_m_s"]),
+        attitude=_f64(_check_unit(ctx, "control.attitude", c["attitude"])), **gains, **limits)
 
 
 def _read_tuning(ctx: _Ctx, table) -> Tuning:
     t = _read_table(ctx, "tuning", table, "tuning")
-    f64 = _f64
     for key in ("steps", "samples"):
         if t[key] < (0 if key == "steps" else 1):
             raise ctx.fail(f"tuning.{key}", f"must be >= {0 if key == 'steps' else 1}, got {t[key]}")
@@ -739,9 +734,9 @@ def _read_tuning(ctx: _Ctx, table) -> Tuning:
         _positive(ctx, f"tuning.{key}", t[key], strict=False)
     _positive(ctx, "tuning.learning_rate", t["learning_rate"])
     _positive(ctx, "tuning.horizon_s", t["horizon_s"])
-    return Tuning(learning_rate=f64(t["learning_rate"]), horizon_s=f64(t["horizon_s"]),
-                  weight_position=f64(t["weight_position"]), weight_attitude=f64(t["weight_attitude"]),
-                  weight_control=f64(t["weight_control"]), steps=t["steps"], samples=t["samples"])
+    return Tuning(learning_rate=_f64(t["learning_rate"]), horizon_s=_f64(t["horizon_s"]),
+                  weight_position=_f64(t["weight_position"]), weight_attitude=_f64(t["weight_attitude"]),
+                  weight_control=_f64(t["weight_control"]), steps=t["steps"], samples=t["samples"])
 
 
 def _require_x64() -> None:

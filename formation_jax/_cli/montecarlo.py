@@ -135,7 +135,7 @@ def run(args) -> int:
     if not args.no_plots and jax.process_index() == 0:  # the figure processes import matplotlib meanwhile
         from ..plots._process import start_for_command
 
-        start_for_command(args)
+        start_for_command(args, usable_cores())
     t0 = time.perf_counter()
     try:
         result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,

@@ -2,9 +2,9 @@
 
 Importing matplotlib and drawing three figures takes about as long as the rest of a warm ``formation-jax simulate``
 (``benchmarks/commands.py``), and one Python process cannot draw on two cores (matplotlib holds the GIL). So the
-commands start :mod:`formation_jax.plots._draw` as a script in child processes the moment they start (one per
-core, two at most): they import matplotlib on the other cores while the command imports JAX and solves, then draw
-the figures they are sent, in parallel, while the command writes its other files. The PNG bytes come back and
+commands start :mod:`formation_jax.plots._draw` as a script in child processes as soon as their input is checked
+(one per usable core, two at most): they import matplotlib on the other cores while the command solves, then
+draw the figures they are sent, in parallel, while the command writes its other files. The PNG bytes come back and
 the command writes them (atomically, like every file of the package).
 
 Where Python is told not to write bytecode (``PYTHONDONTWRITEBYTECODE``, so matplotlib is compiled from source at
@@ -24,9 +24,8 @@ import subprocess
 import sys
 import threading
 
-from .._io.atomic import atomic_open
 from . import _draw
-from .trajectory import write_figures
+from .trajectory import write_figures, write_png
 
 __all__ = ["FigureProcess", "of_command", "start_for_command"]
 
@@ -103,26 +102,22 @@ class FigureProcess:
         self._children = list(children or [])
 
     @classmethod
-    def start(cls, cache_dir: str | os.PathLike | None = None) -> FigureProcess:
-        """Start the children (never raises: without them the figures are drawn in this process); ``cache_dir``:
-        the command's cache directory, for their bytecode (module docstring)."""
+    def start(cls, cache_dir: str | os.PathLike | None = None, children: int = 1) -> FigureProcess:
+        """Start ``children`` children (never raises: without them the figures are drawn in this process);
+        ``cache_dir``: the command's cache directory, for their bytecode (module docstring)."""
         from .._cache import bytecode_directory
 
         env = dict(os.environ, MPLBACKEND="Agg")
         if cache_dir is not None and sys.flags.dont_write_bytecode:
             env.pop("PYTHONDONTWRITEBYTECODE", None)
             env["PYTHONPYCACHEPREFIX"] = bytecode_directory(cache_dir)
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except (AttributeError, OSError):
-            cores = os.cpu_count() or 1
-        children = []
-        for _ in range(max(1, min(CHILDREN, cores))):
+        started = []
+        for _ in range(max(1, children)):
             try:
-                children.append(_Child(env))
+                started.append(_Child(env))
             except (OSError, ValueError):
                 break
-        return cls(children)
+        return cls(started)
 
     def write(self, figures: list[tuple[str, dict, str]]) -> list[str]:
         """Draw every (kind, arrays, path) and write it atomically; returns the paths. Figure i goes to child
@@ -137,9 +132,7 @@ class FigureProcess:
             if png is None:  # no child, or it failed on this figure: draw it here
                 write_figures([(kind, kwargs, path)])
             else:
-                os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-                with atomic_open(path, "wb") as fh:
-                    fh.write(png)
+                write_png(path, png)
             paths.append(path)
         return paths
 
@@ -149,10 +142,11 @@ class FigureProcess:
             child.close()
 
 
-def start_for_command(args) -> FigureProcess:
-    """Start a command's figure processes once its input is checked (``args.cache_dir``: its cache directory),
-    kept as ``args.figure_process`` for :func:`of_command`; the command closes them when it ends."""
-    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None))
+def start_for_command(args, cores: int) -> FigureProcess:
+    """Start a command's figure processes once its input is checked, one per usable core (``cores``) and
+    :data:`CHILDREN` at most (``args.cache_dir``: its cache directory), kept as ``args.figure_process`` for
+    :func:`of_command`; the command closes them when it ends."""
+    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None), min(CHILDREN, cores))
     return args.figure_process
 
 

@@ -66,16 +66,18 @@ def trajectory_figures(traj, directory: str | os.PathLike = ".", title: str | No
             (*rotation_figure(traj, title, target_attitude), os.path.join(d, FIG_ROTATION))]
 
 
+def write_png(path: str | os.PathLike, png: bytes) -> None:
+    """Write a figure's PNG bytes to ``path`` atomically, its folder made if needed."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_open(path, "wb") as fh:
+        fh.write(png)
+
+
 def write_figures(figures: list[tuple[str, dict, str]]) -> list[str]:
     """Draw each (kind, arrays, path) in this process and write it atomically; returns the paths."""
-    paths = []
     for kind, kwargs, path in figures:
-        png = _draw.render(kind, kwargs)
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        with atomic_open(path, "wb") as fh:
-            fh.write(png)
-        paths.append(path)
-    return paths
+        write_png(path, _draw.render(kind, kwargs))
+    return [path for _, _, path in figures]
 
 
 def save_trajectory_figures(traj, directory: str | os.PathLike = ".", title: str | None = None,
