@@ -23,7 +23,8 @@ by the sample count, so sample k's result does not depend on how many samples th
   samples only take more (smaller) steps than they would alone. Results agree with ``"independent"`` to the
   integration tolerance, not bit for bit (the groups are fixed by the sample index; the extra samples of a last,
   partial group are solved and dropped). A sample
-  whose follower goes below the Earth's surface is frozen there (its derivatives set to zero), and non-finite
+  whose follower goes below the Earth's surface is frozen there (its position and velocity derivatives set to zero:
+  below the surface only the drag is stiff, the attitude sees the same torques as at the surface), and non-finite
   samples are left out of the error norm, so one bad sample cannot stall its group; it is reported in ``status``,
   and only its group-mates' step sequence (not their accuracy) depends on it. Measured on 2 CPU cores, this is about 3
   times faster than ``"independent"`` (``benchmarks/montecarlo.py``).
@@ -267,7 +268,9 @@ class MonteCarloResult(eqx.Module):
 
 
 class _Solved(eqx.Module):
-    """Relative states of a batch at the output times, sample axis first: p, v, w (S, T, n, 3), q (S, T, n, 4)."""
+    """Relative states of a batch, sample axis first: p (S, T, n, 3) at the output times; v, w (S, T', n, 3) and
+    q (S, T', n, 4) at the output times (independent stepping, T' = T) or at the last one alone (shared, T' = 1:
+    what a campaign keeps of them, and a non-finite state stays non-finite to the end)."""
 
     p: jax.Array
     v: jax.Array
@@ -331,12 +334,9 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
         r_l = orbit_radius(p_orbit, prm.e, y.nu)
         r_f2 = (r_l + y.p[:, 0]) ** 2 + y.p[:, 1] ** 2 + y.p[:, 2] ** 2
         alive = jnp.all((r_f2 > R_EARTH**2).reshape(S, n), axis=1)
-        alive_f = jnp.repeat(alive, n)
-
-        def freeze(x):
-            return jnp.where(alive_f.reshape((S * n,) + (1,) * (x.ndim - 1)), x, 0.0)
-
-        return eqx.tree_at(_follower_leaves, dy, tuple(freeze(x) for x in _follower_leaves(dy)))
+        alive_f = jnp.repeat(alive, n)[:, None]
+        # the translation alone: 20 % of a group's solve for all four leaves, 7 % for these two
+        return eqx.tree_at(lambda d: (d.p, d.v), dy, (jnp.where(alive_f, dy.p, 0.0), jnp.where(alive_f, dy.v, 0.0)))
 
     count = 1 + 4 + 3 + n * (3 + 3 + 4 + 3)  # elements of one sample's own FormationState
 
@@ -348,6 +348,7 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
         return jnp.max(jnp.where(jnp.isfinite(rms), rms, 0.0))
 
     sc = big
+    ts = output_times(sc)
     # the closest approach of every follower to the leader (no pairs across samples)
     tracking = wrap(solver, lambda y: (y.p, y.v), S * n, between_followers=False)
     sol = diffrax.diffeqsolve(
@@ -358,19 +359,23 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
         dt0=None,
         y0=initial_state(sc, prm),
         args=(prm, sc.control),
-        saveat=diffrax.SaveAt(ts=output_times(sc), solver_state=True),
+        # what the campaign keeps: p and the leader's anomaly at every output, the rest at the last one (saving every
+        # state at every output cost 10 % of the solve)
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, y, args: (y.p, y.nu)),
+                                    diffrax.SubSaveAt(ts=ts[-1:], fn=lambda t, y, args: (y.v, y.q, y.w))],
+                              solver_state=True),
         stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol, norm=norm),
         max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
         throw=False,
     )
-    ys: FormationState = sol.ys
+    (p, nu), (v, q, w) = sol.ys
 
     def per_sample(x):  # (T, S n, k) -> (S, T, n, k)
         T = x.shape[0]
         return jnp.moveaxis(x.reshape((T, S, n) + x.shape[2:]), 1, 0)
 
-    return _Solved(p=per_sample(ys.p), v=per_sample(ys.v), q=per_sample(quat_canonical(ys.q)), w=per_sample(ys.w),
-                   r_l=jnp.broadcast_to(orbit_radius(p_orbit, prm.e, ys.nu), (S,) + ys.nu.shape),
+    return _Solved(p=per_sample(p), v=per_sample(v), q=per_sample(quat_canonical(q)), w=per_sample(w),
+                   r_l=jnp.broadcast_to(orbit_radius(p_orbit, prm.e, nu), (S,) + nu.shape),
                    min_separation=jnp.sqrt(closest_approach(sol).d2).reshape(S, n),
                    result=jnp.broadcast_to(result_code(sol), (S,)),
                    num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)))

@@ -254,6 +254,21 @@ def main(argv: list[str] | None = None) -> int:
             restore_bytecode()
 
 
+def command() -> None:
+    """The console entry point (``formation-jax``, ``python -m formation_jax``): :func:`main`, then the process ends
+    without the interpreter's teardown. Every file is written and closed, the figure processes are stopped and the
+    worker threads joined when :func:`main` returns; what is left is freeing the runtime's memory and destroying the
+    JAX client, 0.5 to 0.8 s after a 65536-sample campaign on 2 cores (``docs/commands.md``, "Exit"). Exceptions
+    that escape :func:`main` (a bug) take the normal path, with their traceback."""
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can reach it
+            pass
+    os._exit(code)
+
+
 def _run(parser, args) -> int:
     from .._scenario import ScenarioError
 
