@@ -106,8 +106,18 @@ class _Entry:
         # otherwise a first call with fresh arrays and a second with the outputs of the first (committed to their
         # device) would be lowered and compiled twice
         mesh = Mesh(np.asarray(jax.devices()[:exported.nr_devices]), ("devices",))
-        self.call = jax.jit(exported.call, in_shardings=NamedSharding(mesh, PartitionSpec()))
+        self.sharding = NamedSharding(mesh, PartitionSpec())
+        self.call = jax.jit(exported.call, in_shardings=self.sharding)
         self.out_tree = out_tree
+        self.compiled = None  # the executable precompile made: a first call through ``call`` would load it again
+
+    def run(self, dynamic):
+        import jax
+
+        compiled = self.compiled
+        if compiled is None:
+            return self.call(*dynamic)
+        return compiled(*jax.device_put(dynamic, self.sharding))  # an executable does not place its inputs itself
 
 
 def _skeleton(tree):
@@ -167,7 +177,7 @@ def cached_program(fn: Callable, name: str) -> Callable:
         import jax
 
         entry, dynamic = found
-        return jax.tree.unflatten(entry.out_tree, entry.call(*dynamic))
+        return jax.tree.unflatten(entry.out_tree, entry.run(dynamic))
 
     def precompile(*args, traced=None) -> bool:
         try:
@@ -182,7 +192,7 @@ def cached_program(fn: Callable, name: str) -> Callable:
                 if traced is not None:
                     traced.set()
                 entry, dynamic = found
-                entry.call.lower(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic]).compile()
+                entry.compiled = entry.call.lower(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic]).compile()
             except Exception:  # only an accelerator: the first call compiles as it would have
                 return False
             return True

@@ -626,7 +626,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         # the commands, with both caches on: compile the chunk's program in the background while the nominal
         # trajectory is traced, compiled and solved (XLA compiles without the GIL: two programs on two cores). The
         # chunk is traced first, alone: tracing holds the GIL, so two programs traced at once take as long as both
-        shape = (output_times(scenario).shape[0], scenario.followers.count, 3)
+        shape = (scenario.simulation.num_outputs, scenario.followers.count, 3)
         traced = threading.Event()  # set by precompile once traced, or once it gave up
         warm = threading.Thread(target=_run_chunk_cached.precompile, daemon=True,
                                 args=chunk_args(jax.ShapeDtypeStruct(shape, jnp.float64), np.int64(0)),
