@@ -252,7 +252,19 @@ def receive(stream):
     return pickle.loads(blob)
 
 
+NICENESS = 10
+"""How much lower a figure process's scheduling priority is than the command's: it draws on the cores the command
+leaves idle (while it imports, traces or waits) and takes about a tenth of a core the command computes on. Measured
+on 2 cores: a cold 1000-sample ``montecarlo`` spent 1.5 s more with the children at the command's priority, their
+matplotlib imports competing with its tracing and compilation."""
+
+
 def _serve() -> int:
+    if hasattr(os, "nice"):  # POSIX
+        try:
+            os.nice(NICENESS)
+        except OSError:
+            pass
     import matplotlib
 
     matplotlib.use("Agg")  # files only, whatever display the command's terminal has
