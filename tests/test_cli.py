@@ -90,6 +90,16 @@ def test_help_documents_every_option():
     assert "simulate" in r.stdout
 
 
+def test_the_command_exits_with_main_s_status_and_its_output_flushed(tmp_path):
+    """The console entry (formation_jax._cli.main.command) ends the process without the interpreter's teardown:
+    the status is main's and everything printed reaches a pipe."""
+    r = subprocess.run([sys.executable, "-m", "formation_jax", "simulate", str(tmp_path / "missing.toml"),
+                        "--no-plots"], capture_output=True, text=True)
+    assert r.returncode == 2 and "missing.toml" in r.stderr, (r.returncode, r.stderr)
+    r = subprocess.run([sys.executable, "-m", "formation_jax"], capture_output=True, text=True)
+    assert r.returncode == 2 and "simulate" in r.stdout  # no command: the help, on a pipe, then status 2
+
+
 def test_max_steps_is_a_clear_error(tmp_path, capsys):
     scen = tmp_path / "s.toml"
     scen.write_text(SHORT)
