@@ -26,7 +26,13 @@ campaigns get it for free. Positions in any frame whose components have the give
 in LVLH, or ECI): $|\Delta p|$ is the same in every frame.
 
 Cost per step and pair: ``iterations`` evaluations of the interpolant and a few flops (measured on shared-stepping
-Monte Carlo, the cheapest per-step path: about +25 % per sample). For linear
+Monte Carlo, the cheapest per-step path: about +25 % per sample), in the steps where the search can end inside the
+step: where for every pair the straight line from the step's start leaves it (separating at $t_0$: every iterate
+stays at $t_0$, whose distance the running minimum already holds) or reaches the end still approaching, the step's
+end is the step's minimum and the interpolant is not evaluated (a ``lax.cond``; under ``jax.vmap`` both branches
+run). This leaves the result as it was, but for the last case, where the end's approach rate comes from the step's
+end state rather than the interpolant there (the same to rounding): 17 % less time per group of shared-stepping
+Monte Carlo in the seed scenario, where the followers separate from the leader. For linear
 extractions (a selection of state components: the relative and relative-ECI engines) the interpolant is built for
 the pair states alone; otherwise (the absolute engine, whose positions need the attitudes) the whole state is
 interpolated.
@@ -175,19 +181,35 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
         inner, ca = solver_state
         y1, y_error, dense_info, inner, result = self.solver.step(terms, t0, t1, y0, args, inner, made_jump)
         x0, x1 = self._pair_state(y0), self._pair_state(y1)
-        pair_at = self._dense_pairs(t0, t1, dense_info, y0)
-        best_d2, best_t = jnp.sum(x1[:, :3] ** 2, axis=-1), jnp.full_like(x1[:, 0], t1)  # the step's end
-        x, t = x0, t0
-        for k in range(self.iterations + 1):
-            if k > 0:  # the interpolant at the current instant
-                x = pair_at(t)
-                d2 = jnp.sum(x[:, :3] ** 2, axis=-1)
-                better = d2 < best_d2
-                best_d2, best_t = jnp.where(better, d2, best_d2), jnp.where(better, t, best_t)
-            if k < self.iterations:  # Gauss-Newton on g = dp . dv (from the start: the straight-line closest point)
-                vv = jnp.sum(x[:, 3:] ** 2, axis=-1)
-                g = jnp.sum(x[:, :3] * x[:, 3:], axis=-1)
-                t = jnp.clip(t - g / jnp.where(vv > 0.0, vv, 1.0), t0, t1)
+        end_d2, end_t = jnp.sum(x1[:, :3] ** 2, axis=-1), jnp.full_like(x1[:, 0], t1)  # the step's end
+
+        def newton(x, t):  # Gauss-Newton on g = dp . dv (from the start: the straight-line closest point)
+            vv = jnp.sum(x[:, 3:] ** 2, axis=-1)
+            g = jnp.sum(x[:, :3] * x[:, 3:], axis=-1)
+            return jnp.clip(t - g / jnp.where(vv > 0.0, vv, 1.0), t0, t1)
+
+        def search(_):
+            pair_at = self._dense_pairs(t0, t1, dense_info, y0)
+            best_d2, best_t = end_d2, end_t
+            x, t = x0, t0
+            for k in range(self.iterations + 1):
+                if k > 0:  # the interpolant at the current instant
+                    x = pair_at(t)
+                    d2 = jnp.sum(x[:, :3] ** 2, axis=-1)
+                    better = d2 < best_d2
+                    best_d2, best_t = jnp.where(better, d2, best_d2), jnp.where(better, t, best_t)
+                if k < self.iterations:
+                    t = newton(x, t)
+            return best_d2, best_t
+
+        # the search can only find an instant inside the step where some pair's straight line from the start leaves
+        # the start (else every iterate stays at t_0, whose state the running minimum already holds), and reaches the
+        # end still receding from it only then; where no pair does (most steps: separating or approaching
+        # throughout), the interpolant is not evaluated at all (a branch, not a select, outside jax.vmap)
+        t_a = newton(x0, jnp.full_like(end_t, t0))
+        g1 = jnp.sum(x1[:, :3] * x1[:, 3:], axis=-1)
+        inside = (t_a > t0) & ((t_a < t1) | (g1 > 0.0))
+        best_d2, best_t = jax.lax.cond(jnp.any(inside), search, lambda _: (end_d2, end_t), None)
         better = best_d2 < ca.d2
         ca = ClosestApproach(d2=jnp.where(better, best_d2, ca.d2), t=jnp.where(better, best_t, ca.t))
         return y1, y_error, dense_info, (inner, ca), result
