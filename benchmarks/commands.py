@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -91,7 +92,7 @@ def tune_rows() -> list[dict]:
     return [{"command": "tune (tuning example, 100 steps)", "cold_s": cold, "warm_s": warm, "no_cache_s": none}]
 
 
-def montecarlo_rows(samples: list[int], scipy_us: float) -> list[dict]:
+def montecarlo_rows(samples: list[int], scipy_us: float, cold_repeats: int = 1) -> list[dict]:
     import tomllib
     from importlib import resources
 
@@ -110,15 +111,22 @@ def montecarlo_rows(samples: list[int], scipy_us: float) -> list[dict]:
             cache = os.path.join(d, "cache")
             argv = ["-m", "formation_jax", "montecarlo", "mc.toml", "--out", "mc.npz", "--samples", str(n),
                     "--no-progress"]
-            cold = timed(argv, d, cache)
+            colds = [timed(argv, d, cache)]
             first = digest(Path(d) / "mc.npz")
-            warms, same = [], True
+            same = True
+            for _ in range(cold_repeats - 1):  # an empty cache each time
+                shutil.rmtree(cache)
+                colds.append(timed(argv, d, cache))
+                same = same and digest(Path(d) / "mc.npz") == first
+            cold = statistics.median(colds)
+            warms = []
             for _ in range(3):  # the median of three warm runs: this machine's wall times vary by 10 to 20 %
                 warms.append(timed(argv, d, cache))
                 same = same and digest(Path(d) / "mc.npz") == first
             warm = statistics.median(warms)
             scipy_s = scipy_us * 1e-6 * n
-            rows.append({"command": f"montecarlo {n} samples (npz + figures)", "cold_s": cold, "warm_s": warm,
+            rows.append({"command": f"montecarlo {n} samples (npz + figures)", "cold_s": cold, "cold_runs_s": colds,
+                         "warm_s": warm, "warm_runs_s": warms,
                          "identical_files": same, "scipy_s_extrapolated": scipy_s,
                          "speedup_cold": scipy_s / cold, "speedup_warm": scipy_s / warm})
     return rows
@@ -128,6 +136,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mc-samples", type=int, nargs="*", default=[1000, 10000])
     ap.add_argument("--scipy-samples", type=int, default=30)
+    ap.add_argument("--cold-repeats", type=int, default=1,
+                    help="Monte Carlo cold runs per sample count (the median is reported; each with an empty cache)")
     ap.add_argument("--out", default=str(HERE / "results" / "commands.json"))
     args = ap.parse_args(argv)
 
@@ -142,7 +152,7 @@ def main(argv=None) -> int:
     sim = simulate_rows() + tune_rows()
     base = scipy_baseline(args.scipy_samples, {"duration_s": 7500.0, "rtol": 1e-8, "output_step_s": 60.0})
     base.pop("_final_position", None)
-    mc = montecarlo_rows(args.mc_samples, base["us_per_sample"])
+    mc = montecarlo_rows(args.mc_samples, base["us_per_sample"], args.cold_repeats)
 
     lines = [f"import floor (python -c 'import jax, formation_jax, matplotlib.pyplot'): {floor:.2f} s", "",
              f"{'command':<46} {'cold [s]':>9} {'warm [s]':>9} {'warm - floor':>12} {'no cache [s]':>12}"]
