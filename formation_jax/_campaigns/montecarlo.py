@@ -337,7 +337,7 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
         r_f2 = (r_l + y.p[:, 0]) ** 2 + y.p[:, 1] ** 2 + y.p[:, 2] ** 2
         alive = jnp.all((r_f2 > R_EARTH**2).reshape(S, n), axis=1)
         alive_f = jnp.repeat(alive, n)[:, None]
-        # the translation alone: 20 % of a group's solve for all four leaves, 7 % for these two
+        # the translation alone: below the surface only the drag is stiff (module docstring)
         return eqx.tree_at(lambda d: (d.p, d.v), dy, (jnp.where(alive_f, dy.p, 0.0), jnp.where(alive_f, dy.v, 0.0)))
 
     count = 1 + 4 + 3 + n * (3 + 3 + 4 + 3)  # elements of one sample's own FormationState

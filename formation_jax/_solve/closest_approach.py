@@ -202,10 +202,11 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
                     t = newton(x, t)
             return best_d2, best_t
 
-        # the search can only find an instant inside the step where some pair's straight line from the start leaves
-        # the start (else every iterate stays at t_0, whose state the running minimum already holds), and reaches the
-        # end still receding from it only then; where no pair does (most steps: separating or approaching
-        # throughout), the interpolant is not evaluated at all (a branch, not a select, outside jax.vmap)
+        # the search can find an instant inside the step only for a pair whose straight line from the start points
+        # into the step (t_a > t_0; else every iterate stays at t_0, whose distance the running minimum holds) and
+        # either ends inside it or reaches the step's end already receding; where no pair does (most steps:
+        # separating, or approaching throughout), the step's end is its minimum and the interpolant is not evaluated
+        # (a branch, not a select, outside jax.vmap)
         t_a = newton(x0, jnp.full_like(end_t, t0))
         g1 = jnp.sum(x1[:, :3] * x1[:, 3:], axis=-1)
         inside = (t_a > t0) & ((t_a < t1) | (g1 > 0.0))
