@@ -191,13 +191,12 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
         def search(_):
             pair_at = self._dense_pairs(t0, t1, dense_info, y0)
             best_d2, best_t = end_d2, end_t
-            x, t = x0, t0
-            for k in range(self.iterations + 1):
-                if k > 0:  # the interpolant at the current instant
-                    x = pair_at(t)
-                    d2 = jnp.sum(x[:, :3] ** 2, axis=-1)
-                    better = d2 < best_d2
-                    best_d2, best_t = jnp.where(better, d2, best_d2), jnp.where(better, t, best_t)
+            t = t_a  # the first iterate, from the step's start (computed below for the branch's condition)
+            for k in range(1, self.iterations + 1):
+                x = pair_at(t)  # the interpolant at the current instant
+                d2 = jnp.sum(x[:, :3] ** 2, axis=-1)
+                better = d2 < best_d2
+                best_d2, best_t = jnp.where(better, d2, best_d2), jnp.where(better, t, best_t)
                 if k < self.iterations:
                     t = newton(x, t)
             return best_d2, best_t
