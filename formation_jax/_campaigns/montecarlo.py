@@ -331,14 +331,16 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
 
     def vector_field(t, y: FormationState, args):
         dy = formation_vector_field(t, y, args)
-        # freeze a sample whose follower is below the Earth's surface or not finite (r_f^2 > R_E^2 is False for NaN):
-        # its derivatives are zero, so its error estimate is zero and it cannot shrink its group's step
+        # freeze a sample whose follower is below the Earth's surface: its derivatives are zero, so its error estimate
+        # is zero and it cannot shrink its group's step. The translation alone: below the surface only the drag is
+        # stiff (module docstring). A 0/1 factor rather than jnp.where: the select made the whole solve 11 % slower
+        # (benchmarks/README.md); a derivative that is already non-finite stays so (0 * inf is NaN), and a non-finite
+        # sample is left out of the error norm instead (r_f^2 > R_E^2 is False for NaN)
         r_l = orbit_radius(p_orbit, prm.e, y.nu)
         r_f2 = (r_l + y.p[:, 0]) ** 2 + y.p[:, 1] ** 2 + y.p[:, 2] ** 2
         alive = jnp.all((r_f2 > R_EARTH**2).reshape(S, n), axis=1)
-        alive_f = jnp.repeat(alive, n)[:, None]
-        # the translation alone: below the surface only the drag is stiff (module docstring)
-        return eqx.tree_at(lambda d: (d.p, d.v), dy, (jnp.where(alive_f, dy.p, 0.0), jnp.where(alive_f, dy.v, 0.0)))
+        alive_f = jnp.repeat(alive, n)[:, None].astype(dy.p.dtype)
+        return eqx.tree_at(lambda d: (d.p, d.v), dy, (dy.p * alive_f, dy.v * alive_f))
 
     count = 1 + 4 + 3 + n * (3 + 3 + 4 + 3)  # elements of one sample's own FormationState
 

@@ -61,30 +61,37 @@ LOG_DENSITY_SLOPES = _pchip_slopes(BASE_ALTITUDES_M, _LOG_RHO)
 """d ln(rho)/dh at the base altitudes [1/m] (PCHIP slopes)."""
 
 
+def _segment_polynomials(x: np.ndarray, y: np.ndarray, d: np.ndarray) -> np.ndarray:
+    r"""Per segment $[x_k, x_{k+1}]$, the cubic Hermite interpolant of $(x, y)$ with slopes $d$ as a polynomial in
+    $u = h - x_k$: rows $(x_k, c_0, c_1, c_2, c_3)$, $y(h) = c_0 + u\,(c_1 + u\,(c_2 + u\,c_3))$ (the Hermite basis
+    expanded once with numpy: $c_0 = y_k$, $c_1 = d_k$, $c_2 = (3 m_k - 2 d_k - d_{k+1})/\Delta_k$,
+    $c_3 = (d_k + d_{k+1} - 2 m_k)/\Delta_k^2$ with $m_k$ the secant slope)."""
+    dx = np.diff(x)
+    m = np.diff(y) / dx
+    c2 = (3.0 * m - 2.0 * d[:-1] - d[1:]) / dx
+    c3 = (d[:-1] + d[1:] - 2.0 * m) / dx**2
+    return np.stack([x[:-1], y[:-1], d[:-1], c2, c3], axis=-1)
+
+
+_SEGMENTS = _segment_polynomials(BASE_ALTITUDES_M, _LOG_RHO, LOG_DENSITY_SLOPES)
+
+
 def log_density(h: ScalarLike) -> Scalar:
     r"""$\ln\rho(h)$, $C^1$ piecewise cubic Hermite in altitude h [m], linear outside the table."""
     h = jnp.asarray(h)
     xk = jnp.asarray(BASE_ALTITUDES_M)
-    yk = jnp.asarray(_LOG_RHO)
-    dk = jnp.asarray(LOG_DENSITY_SLOPES)
     n = xk.shape[0]
     # the segment: the number of base altitudes <= h, less one (searchsorted's side="right"), counted by comparing
     # with all of them: a third of the cost of searchsorted's binary search under vmap, the same index
     i = jnp.clip(jnp.sum(h[..., None] >= xk, axis=-1) - 1, 0, n - 2)
-    x0, x1 = xk[i], xk[i + 1]
-    y0, y1 = yk[i], yk[i + 1]
-    d0, d1 = dk[i], dk[i + 1]
-    dx = x1 - x0
-    s = (h - x0) / dx
-    s2, s3 = s * s, s * s * s
-    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
-    h10 = s3 - 2.0 * s2 + s
-    h01 = -2.0 * s3 + 3.0 * s2
-    h11 = s3 - s2
-    inside = h00 * y0 + h10 * dx * d0 + h01 * y1 + h11 * dx * d1
-    below = yk[0] + dk[0] * (h - xk[0])
-    above = yk[-1] + dk[-1] * (h - xk[-1])
-    return jnp.where(h < xk[0], below, jnp.where(h > xk[-1], above, inside))
+    # its polynomial in one gather of one row (six gathers of the Hermite form's ends cost a third more of the
+    # batched density, benchmarks/README.md; the same function to rounding)
+    row = jnp.asarray(_SEGMENTS)[i]
+    u = h - row[..., 0]
+    inside = row[..., 1] + u * (row[..., 2] + u * (row[..., 3] + u * row[..., 4]))
+    below = _LOG_RHO[0] + LOG_DENSITY_SLOPES[0] * (h - BASE_ALTITUDES_M[0])
+    above = _LOG_RHO[-1] + LOG_DENSITY_SLOPES[-1] * (h - BASE_ALTITUDES_M[-1])
+    return jnp.where(h < BASE_ALTITUDES_M[0], below, jnp.where(h > BASE_ALTITUDES_M[-1], above, inside))
 
 
 def density(h: ScalarLike) -> Scalar:
