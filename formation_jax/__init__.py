@@ -4,9 +4,10 @@ Float64: the package needs ``jax.config.update("jax_enable_x64", True)`` (or ``J
 before use; :func:`load_scenario` and :func:`simulate` refuse to run in float32 with an error that says
 so. The ``formation-jax`` command enables it itself.
 
-Speed on the CPU: importing the package adds one option to ``XLA_FLAGS`` (before JAX creates its backends)
-that lets XLA compile diffrax's small while loops into single kernels, several times faster for formation
-solves; see :mod:`formation_jax._xla_flags` (``FORMATION_JAX_KEEP_XLA_FLAGS=1`` opts out).
+Speed on the CPU: importing the package adds two options to ``XLA_FLAGS`` (before JAX creates its backends):
+XLA compiles diffrax's small while loops into single kernels, several times faster for formation solves, and
+(jaxlib 0.10) emits them with its faster-compiling elemental emitters; see :mod:`formation_jax._xla_flags`
+(``FORMATION_JAX_KEEP_XLA_FLAGS=1`` opts out).
 """
 
 from . import _xla_flags

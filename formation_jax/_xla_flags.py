@@ -1,4 +1,5 @@
-r"""The one XLA option the package sets when it is imported: compile small while loops as single CPU kernels.
+r"""The two XLA options the package sets when it is imported: compile small while loops as single CPU kernels, and
+compile their fused kernels with XLA's established emitters.
 
 Since JAX 0.7, XLA's CPU runtime runs a compiled program as a sequence of "thunks", one per fused kernel,
 at a fixed cost of tens of nanoseconds each. A diffrax solve is a while loop over steps, each step a while
@@ -15,13 +16,21 @@ and gradients, 20 to 30 % faster Monte Carlo batches, results equal to rounding 
 jaxlib versions (an older runtime, or one not measured yet) are left alone: set the option yourself in
 ``XLA_FLAGS`` to try it there.
 
-The option only changes how XLA schedules the code it compiles, not what it computes, and only for the
-CPU backend. It is read from the ``XLA_FLAGS`` environment variable when JAX creates its CPU backend (the
-first computation), so :func:`apply` appends it to ``XLA_FLAGS`` at import unless
+The second, ``--xla_cpu_use_fusion_emitters=false``, has XLA's CPU compiler emit each fused kernel with its
+elemental emitters instead of the MLIR fusion emitters, which spend longer in compilation on the package's large
+loop kernels: measured on jaxlib 0.10 (:data:`FUSION_MEASURED`, ``benchmarks/compile_time.py``), the Monte Carlo
+chunk compiles in 5.1 s instead of 7.2 s on one core and ``simulate`` in 1.0 s instead of 1.4 s, with the same run
+time (Monte Carlo groups, forward J and its gradient). XLA aborts the process on a flag it does not know, so it is
+set only on the jaxlib versions where it was measured.
 
-- ``XLA_FLAGS`` already sets ``xla_cpu_small_while_loop_byte_threshold`` (yours is kept);
+The options only change how XLA compiles, not what it computes, and only for the CPU backend. They are read from
+the ``XLA_FLAGS`` environment variable when JAX creates its CPU backend (the first computation), so :func:`apply`
+appends them to ``XLA_FLAGS`` at import unless
+
+- ``XLA_FLAGS`` already sets ``xla_cpu_small_while_loop_byte_threshold`` or ``xla_cpu_use_fusion_emitters``
+  (yours is kept, and the other option is still added);
 - the environment variable ``FORMATION_JAX_KEEP_XLA_FLAGS`` is set to anything but ``""`` or ``"0"``;
-- the installed jaxlib is outside :data:`MEASURED`.
+- the installed jaxlib is outside :data:`MEASURED` (:data:`FUSION_MEASURED` for the second).
 
 It must be in ``XLA_FLAGS`` before JAX's first computation: import formation_jax before computing anything with
 JAX (JAX has no public way to ask whether its backends exist yet, so a late import cannot be detected; it only
@@ -42,6 +51,12 @@ MEASURED = ((0, 7), (0, 10))
 of XLA's CPU backend arrived in JAX 0.7; the package's benchmarks ran on 0.7 to 0.10."""
 
 
+FUSION_OPTION = "xla_cpu_use_fusion_emitters"
+FUSION_MEASURED = ((0, 10), (0, 10))
+"""The jaxlib (major, minor) versions, first and last, where ``--xla_cpu_use_fusion_emitters=false`` was measured
+(module docstring)."""
+
+
 def jaxlib_version() -> tuple[int, int] | None:
     """The installed jaxlib's (major, minor), from its distribution metadata (None: unknown)."""
     import importlib.metadata
@@ -53,9 +68,16 @@ def jaxlib_version() -> tuple[int, int] | None:
         return None
 
 
-def measured(version: tuple[int, int] | None) -> bool:
-    """Whether the option was measured to help on this jaxlib (major, minor)."""
-    return version is not None and MEASURED[0] <= version <= MEASURED[1]
+def measured(version: tuple[int, int] | None, span: tuple = MEASURED) -> bool:
+    """Whether the option was measured to help on this jaxlib (major, minor); ``span``: its first and last."""
+    return version is not None and span[0] <= version <= span[1]
+
+
+def with_fusion_option(flags: str) -> str:
+    """``flags`` with ``--xla_cpu_use_fusion_emitters=false`` added; unchanged if it already names the option."""
+    if FUSION_OPTION in flags:
+        return flags
+    return " ".join([*flags.split(), f"--{FUSION_OPTION}=false"])
 
 
 def with_option(flags: str, threshold: int = THRESHOLD_BYTES) -> str:
@@ -76,15 +98,16 @@ def with_option(flags: str, threshold: int = THRESHOLD_BYTES) -> str:
 
 
 def apply(environ=None, version: tuple[int, int] | None = None) -> bool:
-    """Add the option to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``) on the jaxlib ``version`` (default:
-    the installed one); True if it changed it."""
+    """Add the options to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``) on the jaxlib ``version`` (default:
+    the installed one), each where it was measured; True if it changed it."""
     env = os.environ if environ is None else environ
     if env.get(OPT_OUT, "") not in ("", "0"):
         return False
-    if not measured(jaxlib_version() if version is None else version):
-        return False
+    version = jaxlib_version() if version is None else version
     flags = env.get("XLA_FLAGS", "")
-    new = with_option(flags)
+    new = with_option(flags) if measured(version) else flags
+    if measured(version, FUSION_MEASURED):
+        new = with_fusion_option(new)
     if new == flags:
         return False
     env["XLA_FLAGS"] = new

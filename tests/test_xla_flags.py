@@ -8,11 +8,13 @@ import pytest
 from formation_jax import _xla_flags as xf
 
 ENTRY = f"{xf.OPTION}={xf.THRESHOLD_BYTES}"
+FUSION = f"--{xf.FUSION_OPTION}=false"
 
 
 def test_active_in_this_process():
     # conftest imports the package before any computation, so the option reached XLA_FLAGS in time
     assert f"--xla_backend_extra_options={ENTRY}" in os.environ["XLA_FLAGS"].split()
+    assert (FUSION in os.environ["XLA_FLAGS"].split()) is xf.measured(xf.jaxlib_version(), xf.FUSION_MEASURED)
 
 
 @pytest.mark.parametrize("flags, expected", [
@@ -28,12 +30,23 @@ def test_with_option(flags, expected):
     assert xf.with_option(flags) == expected
 
 
-@pytest.mark.parametrize("version, changes", [((0, 10), True), ((0, 7), True), ((0, 6), False), ((0, 11), False),
-                                             ((1, 0), False)])
-def test_gated_by_the_measured_jaxlib_versions(version, changes):
+@pytest.mark.parametrize("version, added", [((0, 10), f"--xla_backend_extra_options={ENTRY} {FUSION}"),
+                                           ((0, 7), f"--xla_backend_extra_options={ENTRY}"), ((0, 6), None),
+                                           ((0, 11), None), ((1, 0), None)])
+def test_gated_by_the_measured_jaxlib_versions(version, added):
+    # each option only where it was measured: XLA aborts on a flag its version does not know
     env = {"XLA_FLAGS": "--a=b"}
-    assert xf.apply(env, version=version) is changes
-    assert env["XLA_FLAGS"] == (f"--a=b --xla_backend_extra_options={ENTRY}" if changes else "--a=b")
+    assert xf.apply(env, version=version) is (added is not None)
+    assert env["XLA_FLAGS"] == ("--a=b" if added is None else f"--a=b {added}")
+
+
+@pytest.mark.parametrize("flags, expected", [
+    ("", FUSION),
+    ("--a=b", f"--a=b {FUSION}"),
+    (f"--{xf.FUSION_OPTION}=true", f"--{xf.FUSION_OPTION}=true"),  # the user's own choice is kept
+])
+def test_with_fusion_option(flags, expected):
+    assert xf.with_fusion_option(flags) == expected
 
 
 def test_installed_jaxlib_is_read_from_its_metadata():
@@ -57,10 +70,14 @@ def test_opt_out(value, changes):
         assert xf.apply(env, version=xf.MEASURED[1]) is changes
     assert ("XLA_FLAGS" in env) is changes
     if changes:
-        assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={ENTRY}"
+        assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={ENTRY} {FUSION}"
 
 
 def test_already_set_is_left_alone():
-    env = {"XLA_FLAGS": f"--xla_backend_extra_options={xf.OPTION}=7"}
+    env = {"XLA_FLAGS": f"--xla_backend_extra_options={xf.OPTION}=7 --{xf.FUSION_OPTION}=true"}
     assert not xf.apply(env, version=xf.MEASURED[1])
-    assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={xf.OPTION}=7"
+    assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={xf.OPTION}=7 --{xf.FUSION_OPTION}=true"
+    # one of the two set by the user: the other is still added
+    env = {"XLA_FLAGS": f"--xla_backend_extra_options={xf.OPTION}=7"}
+    assert xf.apply(env, version=xf.MEASURED[1])
+    assert env["XLA_FLAGS"] == f"--xla_backend_extra_options={xf.OPTION}=7 {FUSION}"
