@@ -97,17 +97,53 @@ def _tableau(solver, *, all_stages: bool = False):
     return a[:last, :last], b[:last], c[:last]
 
 
+def _stage_sums(tab, z, zbar):
+    r"""Per stage $i$ of the tableau, the two sums of the transposed step as functions for ``lax.switch``:
+    the stage input $z + \sum_{j<i} a_{ij}\,dz_j$ of the stored increments ``dz`` and the cotangent sum
+    $b_i \bar z + \sum_{j>i} a_{ji} \bar u_j$ of the later stages' ``U``, each with its nonzero terms only (static
+    coefficients: 9 % less time per gradient than the full rows picked by the stage index, at the same compile
+    time; ``benchmarks/README.md``)."""
+    a, b, _ = tab
+    s = len(b)
+
+    def stage_input(i):
+        terms = [(float(a[i, j]), j) for j in range(i) if a[i, j] != 0.0]
+
+        def fn(dz):
+            acc = z
+            for w, j in terms:
+                acc = acc + w * dz[j]
+            return acc
+
+        return fn
+
+    def stage_cotangent(i):
+        terms = [(float(a[j, i]), j) for j in range(i + 1, s) if a[j, i] != 0.0]
+
+        def fn(U):
+            acc = float(b[i]) * zbar
+            for w, j in terms:
+                acc = acc + w * U[j]
+            return acc
+
+        return fn
+
+    return [stage_input(i) for i in range(s)], [stage_cotangent(i) for i in range(s)]
+
+
 def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool, dzbar=None):
-    """$(\\bar y_k, \\bar\\theta + $ ``thbar``$, \\bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \\theta, h)$ for the
-    cotangent ``zbar`` of $y_{k+1}$ ($\\bar h$ only when ``with_h``, else 0), given the step's stage increments
+    """$(\bar y_k, \bar\theta + $ ``thbar``$, \bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \theta, h)$ for the
+    cotangent ``zbar`` of $y_{k+1}$ ($\bar h$ only when ``with_h``, else 0), given the step's stage increments
     ``dz`` $= h k_i$ (diffrax's dense output of the forward solve, so no stage is evaluated again to find them).
     ``dzbar``: a cotangent of the stage increments themselves (outputs interpolated inside the step), or None.
 
-    One ``fori_loop`` over the stages, transposed: one copy of the vector field's VJP in the program. The
-    straight-line stages were measured 14 % faster per step but ten times slower to compile (80 s against 8 s)."""
-    a, b, c = (jnp.asarray(x, dtype=z.dtype) for x in tab)
+    One ``fori_loop`` over the stages, transposed: one copy of the vector field's VJP in the program, its stage's
+    sums chosen by ``lax.switch`` (:func:`_stage_sums`). The straight-line stages were measured 14 % faster per step
+    but ten times slower to compile (80 s against 8 s)."""
     s = len(tab[1])
+    b, c = (jnp.asarray(x, dtype=z.dtype) for x in tab[1:])
     dz = dz[:s]
+    stage_input, stage_cotangent = _stage_sums(tab, z, zbar)
     hbar = jnp.vdot(b @ dz, zbar) / h if with_h else jnp.zeros_like(h)
     if dzbar is not None:
         dzbar = dzbar[:s]
@@ -117,9 +153,9 @@ def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool, dzbar
     def backward(k, carry):
         U, zb, thb, hbar = carry
         i = s - 1 - k
-        Zi = z + jnp.sum(a[i][:, None] * dz, axis=0)  # the stage input
+        Zi = jax.lax.switch(i, stage_input, dz)  # the stage input
         # kbar_i = h (b_i ybar_{k+1} + sum_{j>i} a_ji ubar_j); rows j <= i of U are still zero
-        kbar = h * (b[i] * zbar + jnp.sum(a[:, i][:, None] * U, axis=0))
+        kbar = h * jax.lax.switch(i, stage_cotangent, U)
         if dzbar is not None:
             kbar = kbar + h * dzbar[i]
         if with_h:
