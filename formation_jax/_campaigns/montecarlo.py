@@ -456,13 +456,19 @@ def _statistics(err_T: np.ndarray, ok: np.ndarray, shape: tuple) -> dict[str, np
         nan = np.full(shape, np.nan)
         return {s: nan for s in _STATS}
     # a few rows at a time: each row's reductions are the same, but the temporaries stay small (one 66 MB
-    # temporary for 126 outputs x 65536 samples took 1 s of fresh pages at times, against 30 ms)
+    # temporary for 126 outputs x 65536 samples took 1 s of fresh pages at times, against 30 ms); the blocks on two
+    # threads (numpy's partition releases the GIL: 0.1 s against 0.2 s at 65536 samples on two cores; on one, the
+    # same time as a loop), the same numbers
     mean, std, pct = np.empty(e.shape[0]), np.empty(e.shape[0]), np.empty((3, e.shape[0]))
     rows = 8
-    for lo in range(0, e.shape[0], rows):
-        block = e[lo:lo + rows]
-        mean[lo:lo + rows], std[lo:lo + rows] = block.mean(axis=1), block.std(axis=1)
-        pct[:, lo:lo + rows] = np.percentile(block, [5.0, 50.0, 95.0], axis=1, overwrite_input=True)
+
+    def block(lo):
+        b = e[lo:lo + rows]
+        mean[lo:lo + rows], std[lo:lo + rows] = b.mean(axis=1), b.std(axis=1)
+        pct[:, lo:lo + rows] = np.percentile(b, [5.0, 50.0, 95.0], axis=1, overwrite_input=True)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+        list(pool.map(block, range(0, e.shape[0], rows)))
     p5, p50, p95 = pct.reshape((3,) + shape)
     return {"mean": mean.reshape(shape), "std": std.reshape(shape), "p5": p5, "p50": p50, "p95": p95}
 

@@ -147,6 +147,13 @@ def run(args) -> int:
     elapsed = time.perf_counter() - t0
     if jax.process_index() != 0:  # every process holds the whole result; one writes it
         return 0
+    figures = None
+    if not args.no_plots:  # drawn by the figure processes while the results are written
+        from ..plots._process import of_command
+        from ..plots.montecarlo import montecarlo_figures
+
+        figures = montecarlo_figures(result, args.plots)
+        drawing = of_command(args).submit(figures)
     result.to_npz(args.out)  # atomic: a kill before this line leaves the checkpoint, after it the whole file
     if checkpoint is not None:
         remove_checkpoint(checkpoint)
@@ -154,10 +161,7 @@ def run(args) -> int:
     print()
     print(f"{result.samples} samples in {elapsed:.1f} s on {jax.device_count()} device(s) (compilation included)")
     print(f"wrote results: {os.path.abspath(args.out)}")
-    if not args.no_plots:
-        from ..plots._process import of_command
-        from ..plots.montecarlo import montecarlo_figures
-
-        for path in of_command(args).write(montecarlo_figures(result, args.plots)):
+    if figures is not None:
+        for path in of_command(args).collect(figures, drawing):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0

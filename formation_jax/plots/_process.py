@@ -119,13 +119,18 @@ class FigureProcess:
                 break
         return cls(started)
 
-    def write(self, figures: list[tuple[str, dict, str]]) -> list[str]:
-        """Draw every (kind, arrays, path) and write it atomically; returns the paths. Figure i goes to child
-        i mod (live children)."""
+    def submit(self, figures: list[tuple[str, dict, str]]) -> list:
+        """Send every (kind, arrays, path) to be drawn and return at once, so that the command writes its other
+        files meanwhile; :meth:`collect` writes them. Figure i goes to child i mod (live children)."""
         live = [c for c in self._children if c.alive()]
         owner = [live[i % len(live)] if live else None for i in range(len(figures))]
         for child in live:
             child.feed([(kind, kwargs) for (kind, kwargs, _), o in zip(figures, owner, strict=True) if o is child])
+        return owner
+
+    def collect(self, figures: list[tuple[str, dict, str]], owner: list) -> list[str]:
+        """Write every figure :meth:`submit` sent (``owner``: what it returned) atomically, drawing here the ones
+        no child delivered; returns the paths."""
         paths = []
         for (kind, kwargs, path), child in zip(figures, owner, strict=True):
             png = None if child is None else child.reply()
@@ -135,6 +140,11 @@ class FigureProcess:
                 write_png(path, png)
             paths.append(path)
         return paths
+
+    def write(self, figures: list[tuple[str, dict, str]]) -> list[str]:
+        """Draw every (kind, arrays, path) and write it atomically (:meth:`submit`, then :meth:`collect`); returns
+        the paths."""
+        return self.collect(figures, self.submit(figures))
 
     def close(self) -> None:
         """Stop the children (idempotent)."""
