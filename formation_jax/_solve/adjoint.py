@@ -49,8 +49,8 @@ class DiscreteAdjoint(diffrax.AbstractAdjoint):
     cotangent in through that interpolation's VJP, the FSAL stage included). The gradient equals diffrax's
     ``RecursiveCheckpointAdjoint`` gradient to rounding
     (8e-13 on the gains of the seed tuning scenario; the tests check it against ``diffrax.ForwardMode``). There a
-    gradient with respect to the gains costs 3.0 to 3.4 forward simulations, against 4.0 to 4.9 with
-    ``RecursiveCheckpointAdjoint`` (``benchmarks/gradients.py``).
+    gradient with respect to the gains costs fewer forward simulations than with ``RecursiveCheckpointAdjoint``,
+    which recomputes every step, rejected ones included (the measured ratios: ``benchmarks/README.md``).
 
     Args:
         max_steps: how many steps the forward pass can store (and the solve's step limit, accepted and rejected
