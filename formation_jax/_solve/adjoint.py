@@ -101,8 +101,8 @@ def _stage_sums(tab, z, zbar):
     r"""Per stage $i$ of the tableau, the two sums of the transposed step as functions for ``lax.switch``:
     the stage input $z + \sum_{j<i} a_{ij}\,dz_j$ of the stored increments ``dz`` and the cotangent sum
     $b_i \bar z + \sum_{j>i} a_{ji} \bar u_j$ of the later stages' ``U``, each with its nonzero terms only (static
-    coefficients: 9 % less time per gradient than the full rows picked by the stage index, at the same compile
-    time; ``benchmarks/README.md``)."""
+    coefficients: less time per gradient than the full rows picked by the stage index, at the same compile time;
+    ``benchmarks/README.md``)."""
     a, b, _ = tab
     s = len(b)
 
@@ -132,7 +132,7 @@ def _stage_sums(tab, z, zbar):
 
 
 def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool, dzbar=None):
-    """$(\bar y_k, \bar\theta + $ ``thbar``$, \bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \theta, h)$ for the
+    r"""$(\bar y_k, \bar\theta + $ ``thbar``$, \bar h)$ of one Runge-Kutta step $y_{k+1}(y_k, \theta, h)$ for the
     cotangent ``zbar`` of $y_{k+1}$ ($\bar h$ only when ``with_h``, else 0), given the step's stage increments
     ``dz`` $= h k_i$ (diffrax's dense output of the forward solve, so no stage is evaluated again to find them).
     ``dzbar``: a cotangent of the stage increments themselves (outputs interpolated inside the step), or None.
