@@ -152,8 +152,9 @@ def run(args) -> int:
         from ..plots._process import of_command
         from ..plots.montecarlo import montecarlo_figures
 
+        figure_process = of_command(args)
         figures = montecarlo_figures(result, args.plots)
-        drawing = of_command(args).submit(figures)
+        drawing = figure_process.submit(figures)
     result.to_npz(args.out)  # atomic: a kill before this line leaves the checkpoint, after it the whole file
     if checkpoint is not None:
         remove_checkpoint(checkpoint)
@@ -162,6 +163,6 @@ def run(args) -> int:
     print(f"{result.samples} samples in {elapsed:.1f} s on {jax.device_count()} device(s) (compilation included)")
     print(f"wrote results: {os.path.abspath(args.out)}")
     if figures is not None:
-        for path in of_command(args).collect(figures, drawing):
+        for path in figure_process.collect(figures, drawing):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0

@@ -154,7 +154,7 @@ def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool, dzbar
         U, zb, thb, hbar = carry
         i = s - 1 - k
         Zi = jax.lax.switch(i, stage_input, dz)  # the stage input
-        # kbar_i = h (b_i ybar_{k+1} + sum_{j>i} a_ji ubar_j); rows j <= i of U are still zero
+        # kbar_i = h (b_i ybar_{k+1} + sum_{j>i} a_ji ubar_j): the rows of U the later stages wrote
         kbar = h * jax.lax.switch(i, stage_cotangent, U)
         if dzbar is not None:
             kbar = kbar + h * dzbar[i]
