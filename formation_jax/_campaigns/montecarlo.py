@@ -49,10 +49,10 @@ that did not reach the end (``diffrax.RESULTS``: 1 = maximum steps reached, 10 =
 surface (|r_f| < R_E) at an output time. Every output of a sample with a non-zero status is NaN, so no NaN is
 unmarked; the drawn inputs are kept, so the sample can be re-run.
 
-Memory: device memory holds at most two chunks (one solving, the next queued), whatever the sample count; the
-host holds the campaign's per-sample arrays, :func:`host_bytes_per_sample` bytes per sample: 8 (37 n + T n) + 20
-for n followers and T output times (T n for the position errors kept for the percentiles), 2.6 kB for 2 followers
-and 126 outputs, so 2.6 GB for 1e6 samples; a checkpoint holds the same on disk.
+Memory: device memory holds at most three chunks (one being fetched, one solving, the next queued), whatever the
+sample count; the host holds the campaign's per-sample arrays, :func:`host_bytes_per_sample` bytes per sample:
+8 (37 n + T n) + 28 for n followers and T output times (T n for the position errors kept for the percentiles),
+2.6 kB for 2 followers and 126 outputs, so 2.6 GB for 1e6 samples; a checkpoint holds the same on disk.
 
 The minimum separation is the continuous-time closest approach, searched in every solver step's interpolant
 (:mod:`formation_jax._solve.closest_approach`); the Earth-surface check uses the saved output grid
@@ -554,7 +554,8 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         samples, seed: default from ``[montecarlo]``.
         chunk: samples **per device** in one compiled batch (default :data:`DEFAULT_CHUNK`, 1024, whatever
             ``samples``: a smaller campaign still solves one whole chunk and keeps its first samples). Device memory
-            holds at most two chunks (one solving, the next queued); one compilation per chunk size.
+            holds at most three chunks (one being fetched, one solving, the next queued); one compilation per chunk
+            size.
         progress: show a progress bar over the chunks (tqdm).
         stepping: ``"auto"`` (default: ``"shared"`` wherever the scenario allows it, :func:`resolve_stepping`),
             ``"independent"`` or ``"shared"`` (module docstring). The result's ``stepping`` is the one used.
@@ -652,11 +653,13 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         # them as replicated over the global mesh
         scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
 
-    def solve(c):  # one chunk, solved and on the host
-        out = _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))
+    def dispatch(c):  # one chunk, queued on the devices: JAX returns at once and solves it in the background
+        return _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))
+
+    def fetch(queued):  # waits for that chunk: its outputs on the host
         if jax.process_count() > 1:
-            return {k: _to_host(v) for k, v in out.items()}
-        return jax.device_get(out)  # every field's copy started at once
+            return {k: _to_host(v) for k, v in queued.items()}
+        return jax.device_get(queued)  # every field's copy started at once
 
     def take(c):
         return min(chunk, samples - c * chunk)
@@ -687,9 +690,11 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     for c, part in done.items():
         place(c, part)
     todo = [c for c in range(n_chunks) if c not in done]
-    # the chunks are solved one after the other by a second thread (a call of the program returns when it is done
-    # on the CPU, and runs without the GIL), so that this one places and reports each chunk while the next one is
-    # solved; a third writes the checkpoint files (each is written whole and synced to disk: waiting, mostly)
+    # the next chunk is always handed to the devices before this thread waits for one, so the devices go from one
+    # chunk to the next without waiting for this thread to fetch, place and report the last one and to dispatch
+    # another (about 20 ms a chunk on two CPU cores, a fifth of a chunk's solve: benchmarks/README.md). On the CPU
+    # such a call returns once the devices take it: at once on idle devices, else when the chunk before it is
+    # done. A second thread writes the checkpoint files (each is written whole and synced to disk: waiting, mostly)
     failed: list[BaseException] = []
 
     def keep(c, part):  # after a failed write no later chunk is written: the files on disk stay a prefix
@@ -699,14 +704,14 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
             except BaseException as err:
                 failed.append(err)
 
-    with (concurrent.futures.ThreadPoolExecutor(max_workers=1) as solver_thread,
-          concurrent.futures.ThreadPoolExecutor(max_workers=1) as writer_thread):
-        pending = solver_thread.submit(solve, todo[0]) if todo else None
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as writer_thread:
+        queued = [dispatch(c) for c in todo[:2]]
         for i, c in enumerate(todo):
-            part = pending.result()
+            part = fetch(queued.pop(0))
             if failed:  # a checkpoint that cannot be written stops the campaign, as soon as it is known
                 break
-            pending = solver_thread.submit(solve, todo[i + 1]) if i + 1 < len(todo) else None
+            if i + 2 < len(todo):
+                queued.append(dispatch(todo[i + 2]))
             if store is not None:
                 writer_thread.submit(keep, c, part)
             place(c, part)
