@@ -12,15 +12,18 @@ step.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optax
 
 from .._programs import cached_program
 from .._scenario import Scenario, Tuning, _require_x64
 from .cost import tracking_cost, tracking_cost_program
+
+if TYPE_CHECKING:
+    import optax
 
 
 def with_gains(scenario: Scenario, kp, kd) -> Scenario:
@@ -51,6 +54,8 @@ def _step(theta, opt_state, learning_rate, optimizer, scenario: Scenario, batch:
     """One optimizer step on the log-gains: ``(theta, state, J before the step)``. ``optimizer`` None is Adam at
     ``learning_rate``, an array (one program for every rate, which the commands keep: ``_programs``); another
     optax transformation is a static argument (plain jit)."""
+    import optax  # imported where it is used, so that ``import formation_jax`` and the other commands skip it
+
     J, g = jax.value_and_grad(_loss)(theta, scenario, batch, adjoint)
     opt = optax.adam(learning_rate) if optimizer is None else optimizer
     # optax mixes its int32 step count with floats; allow that under a strict-promotion config
@@ -95,6 +100,8 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
     samples = cfg.samples if samples is None else samples
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
+    import optax
+
     custom = optimizer
     optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
 
