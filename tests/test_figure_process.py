@@ -1,6 +1,10 @@
 """The commands' figure process (``formation_jax.plots._process``): the same files as drawing in-process, and
 drawing in-process whenever the child is missing, dies or fails."""
 
+import os
+import sys
+import time
+
 import numpy as np
 import pytest
 
@@ -31,11 +35,39 @@ def test_the_child_writes_what_this_process_draws(tmp_path, bytecode):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and png == open(a, "rb").read()
 
 
-def test_a_dead_child_is_replaced_by_this_process(tmp_path):
-    proc = FigureProcess.start()
+def _wait_ready(proc):
+    deadline = time.monotonic() + 60.0
+    while any(c.pid is None and not c.gone for c in proc._children) and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
+def test_children_are_forked_from_one_import(tmp_path):
+    proc = FigureProcess.start(children=2)
+    try:
+        _wait_ready(proc)
+        pids = [c.pid for c in proc._children]
+        assert len(pids) == 2 and None not in pids and len(set(pids)) == 2
+        if hasattr(os, "fork") and sys.platform != "darwin":  # the second is the first one's fork
+            assert proc._children[1] in proc._children[0].siblings
+        figures = _figures(tmp_path, "two")
+        owner = proc.submit(figures)
+        assert owner == proc._children  # one figure each
+        there = proc.collect(figures, owner)
+    finally:
+        proc.close()
+    here = write_figures(_figures(tmp_path, "here"))
+    assert all(open(a, "rb").read() == open(b, "rb").read() for a, b in zip(here, there, strict=True))
+
+
+@pytest.mark.parametrize("children", [1, 2])
+def test_a_dead_child_is_replaced_by_this_process(tmp_path, children):
+    proc = FigureProcess.start(children=children)
+    _wait_ready(proc)
     for child in proc._children:
-        child.proc.kill()
-        child.proc.wait()
+        child.kill()
+    deadline = time.monotonic() + 60.0
+    while any(c.alive() for c in proc._children) and time.monotonic() < deadline:
+        time.sleep(0.01)
     paths = proc.write(_figures(tmp_path, "dead"))
     assert [open(p, "rb").read()[:4] for p in paths] == [b"\x89PNG"] * 2
     here = write_figures(_figures(tmp_path, "here"))

@@ -229,9 +229,9 @@ def render(kind: str, kwargs: dict) -> bytes:
         _pyplot().close(fig)
 
 
-# the figure process's protocol, on its standard input and output: messages of an 8-byte length and a pickle.
-# In: (kind, kwargs), or None to stop. Out: ("ready", None) once matplotlib is imported, then per figure
-# ("png", bytes) or ("error", "Type: message").
+# the figure process's protocol, on its standard input and output (a forked sibling: on the two pipes it is given):
+# messages of an 8-byte length and a pickle. In: (kind, kwargs), or None to stop. Out: ("ready", pid) once
+# matplotlib is imported, then per figure ("png", bytes) or ("error", "Type: message").
 
 def send(stream, message) -> None:
     """Write one message (a picklable object) to the binary ``stream``."""
@@ -259,7 +259,11 @@ on 2 cores: a cold 1000-sample ``montecarlo`` spent 1.5 s more with the children
 matplotlib imports competing with its tracing and compilation."""
 
 
-def _serve() -> int:
+def _serve(siblings: list[str]) -> int:
+    """The figure process: import matplotlib, fork one sibling per ``"r,w"`` in ``siblings`` (the file descriptors
+    of its two pipes: it reads jobs from r and writes replies to w), then serve on standard input and output. A
+    sibling is a copy of this process with matplotlib already imported: a second figure process for the price of
+    one import (:mod:`formation_jax.plots._process`)."""
     if hasattr(os, "nice"):  # POSIX
         try:
             os.nice(NICENESS)
@@ -269,24 +273,43 @@ def _serve() -> int:
 
     matplotlib.use("Agg")  # files only, whatever display the command's terminal has
     _pyplot()
+    pipes = [tuple(int(fd) for fd in pair.split(",")) for pair in siblings]
+    if pipes:
+        import signal
+
+        signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # the system reaps a sibling that exits
+    for i, (r, w) in enumerate(pipes):
+        if os.fork() == 0:  # the sibling: its own pipes, none of this process's (whose ends stay the command's)
+            for r2, w2 in pipes[i + 1:]:
+                os.close(r2)
+                os.close(w2)
+            os.close(0)
+            os.dup2(2, 1)
+            return _answer(os.fdopen(r, "rb"), os.fdopen(w, "wb"))
+        os.close(r)
+        os.close(w)
     # the protocol on a private copy of standard output; anything printed (by Python or C) goes to stderr
     stdout = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
-    stdin = sys.stdin.buffer
-    send(stdout, ("ready", None))
+    return _answer(sys.stdin.buffer, stdout)
+
+
+def _answer(jobs, replies) -> int:
+    """Draw every job read from ``jobs`` and write its reply to ``replies`` until told to stop."""
+    send(replies, ("ready", os.getpid()))
     while True:
         try:
-            job = receive(stdin)
+            job = receive(jobs)
         except EOFError:
             return 0
         if job is None:
             return 0
         kind, kwargs = job
         try:
-            send(stdout, ("png", render(kind, kwargs)))
+            send(replies, ("png", render(kind, kwargs)))
         except Exception as err:  # reported to the command, which draws it itself and shows the error then
-            send(stdout, ("error", f"{type(err).__name__}: {err}"))
+            send(replies, ("error", f"{type(err).__name__}: {err}"))
 
 
 if __name__ == "__main__":
-    sys.exit(_serve())
+    sys.exit(_serve(sys.argv[1:]))

@@ -5,7 +5,10 @@ Importing matplotlib and drawing three figures takes about as long as the rest o
 commands start :mod:`formation_jax.plots._draw` as a script in child processes as soon as their input is checked
 (one per usable core, two at most): they import matplotlib on the other cores while the command solves, then
 draw the figures they are sent, in parallel, while the command writes its other files. The PNG bytes come back and
-the command writes them (atomically, like every file of the package).
+the command writes them (atomically, like every file of the package). Where the system can fork a process safely
+(Linux and the other POSIX systems but macOS), only the first child imports matplotlib and then forks the others,
+so one import serves them all: on two cores the command computes while they import, and a second import is
+CPU time taken from it.
 
 Where Python is told not to write bytecode (``PYTHONDONTWRITEBYTECODE``, so matplotlib is compiled from source at
 every import) and the command has its cache directory, the children keep their bytecode in ``pycache/`` there
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import os
 import queue
+import signal
 import subprocess
 import sys
 import threading
@@ -35,43 +39,50 @@ CHILDREN = 2
 """At most this many children (and no more than the usable cores)."""
 
 
-class _Child:
-    """One child process and the thread that reads its replies."""
+class _Channel:
+    """One figure process as the command sees it: the pipe it reads jobs from, the pipe it replies on, and the
+    thread that reads its replies."""
 
-    def __init__(self, env):
-        # -P: the script's folder (this package's plots/) is not put on sys.path
-        self.proc = subprocess.Popen([sys.executable, "-P", _draw.__file__], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, env=env)
+    def __init__(self, jobs, replies):
+        self.jobs, self.replies_stream = jobs, replies
+        self.pid: int | None = None  # from its "ready" message
+        self.gone = False  # its replies ended: it exited, died or closed them
         self.replies: queue.Queue = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         try:
             while True:
-                self.replies.put(_draw.receive(self.proc.stdout))
-        except Exception:  # EOF or a broken stream: the child is gone
+                message = _draw.receive(self.replies_stream)
+                if message[0] == "ready":
+                    self.pid = message[1]
+                self.replies.put(message)
+        except Exception:  # EOF or a broken stream: the process is gone
+            self.gone = True
             self.replies.put(None)
 
     def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+        return self.jobs is not None and not self.gone
 
     def feed(self, jobs) -> None:
+        stream = self.jobs
+
         def run():  # a thread: a large job fills the pipe while the child writes a reply
             try:
                 for kind, kwargs in jobs:
-                    _draw.send(self.proc.stdin, (kind, kwargs))
-            except (OSError, ValueError):
+                    _draw.send(stream, (kind, kwargs))
+            except (OSError, ValueError, AttributeError):
                 pass
 
         threading.Thread(target=run, daemon=True).start()
 
     def reply(self) -> bytes | None:
         """The next figure's PNG bytes, or None (the child failed on it, is gone or timed out)."""
-        while self.proc is not None:
+        while self.jobs is not None:
             try:
                 message = self.replies.get(timeout=TIMEOUT_S)
             except queue.Empty:
-                self.close()
+                self.kill()
                 return None
             if message is None:
                 self.close()
@@ -84,21 +95,66 @@ class _Child:
         return None
 
     def close(self) -> None:
-        proc, self.proc = self.proc, None
-        if proc is None:
+        """Tell it to stop (it exits on its own once told: the command does not wait for that)."""
+        jobs, self.jobs = self.jobs, None
+        if jobs is None:
             return
         try:
-            if proc.poll() is None:  # it exits on its own once told (the command does not wait for that)
-                _draw.send(proc.stdin, None)
-                proc.stdin.close()
+            if not self.gone:
+                _draw.send(jobs, None)
+            jobs.close()
         except Exception:
-            proc.kill()
+            self.kill()
+
+    def kill(self) -> None:
+        """Stop it now (it is then gone, and its figures are drawn by the command)."""
+        self.close_streams()
+        if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except OSError:  # already gone
+                pass
+
+    def close_streams(self) -> None:
+        jobs, self.jobs = self.jobs, None
+        try:
+            if jobs is not None:
+                jobs.close()
+        except OSError:
+            pass
+
+
+class _Child(_Channel):
+    """A figure process started by the command, which forks ``siblings`` more once it has imported matplotlib
+    (each with its own two pipes, where the system can fork: :func:`formation_jax.plots._draw._serve`)."""
+
+    def __init__(self, env, siblings: int = 0):
+        pipes = [(os.pipe(), os.pipe()) for _ in range(siblings)]  # (jobs r, w), (replies r, w) of each sibling
+        theirs = [(jobs[0], replies[1]) for jobs, replies in pipes]
+        try:
+            # -P: the script's folder (this package's plots/) is not put on sys.path
+            self.proc = subprocess.Popen([sys.executable, "-P", _draw.__file__, *(f"{r},{w}" for r, w in theirs)],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                         pass_fds=[fd for pair in theirs for fd in pair])
+        finally:
+            for r, w in theirs:
+                os.close(r)
+                os.close(w)
+        super().__init__(self.proc.stdin, self.proc.stdout)
+        self.siblings = [_Channel(os.fdopen(jobs[1], "wb"), os.fdopen(replies[0], "rb")) for jobs, replies in pipes]
+
+    def alive(self) -> bool:
+        return super().alive() and self.proc.poll() is None
+
+    def kill(self) -> None:
+        self.close_streams()
+        self.proc.kill()
 
 
 class FigureProcess:
     """The figure children of one command: :meth:`start` them early, :meth:`write` the figures at the end."""
 
-    def __init__(self, children: list[_Child] | None = None):
+    def __init__(self, children: list[_Channel] | None = None):
         self._children = list(children or [])
 
     @classmethod
@@ -111,12 +167,18 @@ class FigureProcess:
         if cache_dir is not None and sys.flags.dont_write_bytecode:
             env.pop("PYTHONDONTWRITEBYTECODE", None)
             env["PYTHONPYCACHEPREFIX"] = bytecode_directory(cache_dir)
-        started = []
-        for _ in range(max(1, children)):
+        children = max(1, children)
+        # one child imports matplotlib and forks the others (copies with it imported: one import for them all)
+        siblings = children - 1 if hasattr(os, "fork") and sys.platform != "darwin" else 0
+        if siblings:  # no thread pools in a process that forks (numpy's BLAS would start some)
+            env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        started: list[_Channel] = []
+        for i in range(children - siblings):
             try:
-                started.append(_Child(env))
+                child = _Child(env, siblings if i == 0 else 0)
             except (OSError, ValueError):
                 break
+            started += [child, *child.siblings]
         return cls(started)
 
     def submit(self, figures: list[tuple[str, dict, str]]) -> list:
