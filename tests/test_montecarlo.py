@@ -556,9 +556,16 @@ def test_command_writes_a_deterministic_npz_and_figures(scenario_file, tmp_path,
     assert main(argv + ["--out", "a/mc.npz", "--plots", "figs"]) == 0
     out = capsys.readouterr().out
     assert "failures (status != 0): 0" in out and "keep-out violations" in out and "final position error" in out
-    assert os.path.exists("figs/montecarlo_dispersion.png") and os.path.exists("figs/montecarlo_final_positions.png")
+    # the figures are those drawn from the result (the scatter was sent to be drawn before the statistics)
+    from formation_jax.plots import save_montecarlo_figures
+
+    drawn = save_montecarlo_figures(mc10, tmp_path / "here")
+    assert sorted(os.listdir("figs")) == sorted(os.path.basename(p) for p in drawn)
+    for path in drawn:
+        with open(path, "rb") as here, open(os.path.join("figs", os.path.basename(path)), "rb") as there:
+            assert here.read() == there.read(), path
     assert main(argv + ["--out", "b.npz", "--no-plots"]) == 0
-    assert sorted(os.listdir(".")) == ["a", "b.npz", "figs"]  # no checkpoint, no temporary file left
+    assert sorted(os.listdir(".")) == ["a", "b.npz", "figs", "here"]  # no checkpoint, no temporary file left
     with open("a/mc.npz", "rb") as fa, open("b.npz", "rb") as fb:
         assert fa.read() == fb.read()
     with zipfile.ZipFile("b.npz") as zf:  # no timestamps: fixed entry dates

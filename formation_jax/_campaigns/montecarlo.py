@@ -66,7 +66,8 @@ import math
 import os
 import sys
 import threading
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -593,6 +594,25 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         >>> mc.final_position_m.shape, int(mc.failures)
         ((8, 1, 3), 0)
     """
+    return _monte_carlo(**locals())
+
+
+class SolvedSamples(NamedTuple):
+    """What a campaign knows once every sample is solved, before its statistics: the output times, the nominal
+    positions (T, n, 3), and per sample the final positions (S, n, 3) and the status (S,), as in
+    :class:`MonteCarloResult`."""
+
+    t: np.ndarray
+    nominal_position_m: np.ndarray
+    final_position_m: np.ndarray
+    status: np.ndarray
+
+
+def _monte_carlo(scenario: Scenario, *, samples, seed, chunk, progress, stepping, group, solver, max_steps, montecarlo,
+                 devices, checkpoint, restart, keep_checkpoint,
+                 solved: Callable[[SolvedSamples], None] | None = None) -> MonteCarloResult:
+    """:func:`monte_carlo`, which also calls ``solved`` (if given) once every sample is solved, before the
+    statistics: the montecarlo command starts drawing the final-position scatter there, which needs none."""
     _require_x64()
     mc = scenario.montecarlo if montecarlo is None else montecarlo
     if mc is None:
@@ -717,12 +737,15 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
             place(c, part)
             if bar is not None:
                 bar.update(take(c))
+        if not failed:  # while the last checkpoint file is written
+            if bar is not None:
+                bar.close()
+            if solved is not None:
+                solved(SolvedSamples(t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p),
+                                     final_position_m=out["final_position_m"], status=out["status"]))
+            stats = _statistics(err_T, out["status"] == 0, err_shape)
     if failed:
         raise failed[0]
-    if bar is not None:
-        bar.close()
-
-    stats = _statistics(err_T, out["status"] == 0, err_shape)
     keep_out = math.nan if mc.keep_out_radius_m is None else float(mc.keep_out_radius_m)
     result = MonteCarloResult(
         t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p), **out,

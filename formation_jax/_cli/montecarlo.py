@@ -95,7 +95,7 @@ def run(args) -> int:
     import jax
 
     from .._campaigns.checkpoint import CheckpointMismatch, remove_checkpoint
-    from .._campaigns.montecarlo import monte_carlo, resolve_stepping, shared_stepping_refusal
+    from .._campaigns.montecarlo import _monte_carlo, resolve_stepping, shared_stepping_refusal
     from .._scenario import ScenarioError, load_scenario
     from .errors import CommandError
 
@@ -132,29 +132,32 @@ def run(args) -> int:
         checkpoint = args.checkpoint if args.checkpoint is not None else os.path.abspath(args.out) + ".partial"
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
+    drawing = []  # (figures, their owners) sent to the figure processes, in the order they are reported
+    solved = None
     if not args.no_plots and jax.process_index() == 0:  # the figure processes import matplotlib meanwhile
+        from ..plots import montecarlo as figures
         from ..plots._process import start_for_command
 
-        start_for_command(args, usable_cores())
+        figure_process = start_for_command(args, usable_cores())
+
+        def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
+            scatter = [(*figures.scatter_figure(samples), os.path.join(args.plots, figures.FIG_SCATTER))]
+            drawing.append((scatter, figure_process.submit(scatter)))
+
     t0 = time.perf_counter()
     try:
-        result = monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
-                             progress=not args.no_progress, stepping=stepping, group=args.group,
-                             max_steps=args.max_steps, checkpoint=checkpoint, restart=args.restart,
-                             keep_checkpoint=True)
+        result = _monte_carlo(scenario, samples=args.samples, seed=args.seed, chunk=args.chunk,
+                              progress=not args.no_progress, stepping=stepping, group=args.group, solver=None,
+                              max_steps=args.max_steps, montecarlo=None, devices=None, checkpoint=checkpoint,
+                              restart=args.restart, keep_checkpoint=True, solved=solved)
     except CheckpointMismatch as err:
         raise CommandError(str(err).replace("restart=True (the command: --restart)", "--restart")) from None
     elapsed = time.perf_counter() - t0
     if jax.process_index() != 0:  # every process holds the whole result; one writes it
         return 0
-    figures = None
-    if not args.no_plots:  # drawn by the figure processes while the results are written
-        from ..plots._process import of_command
-        from ..plots.montecarlo import montecarlo_figures
-
-        figure_process = of_command(args)
-        figures = montecarlo_figures(result, args.plots)
-        drawing = figure_process.submit(figures)
+    if solved is not None:  # drawn by the figure processes while the results are written
+        envelopes = [(*figures.envelopes_figure(result), os.path.join(args.plots, figures.FIG_ENVELOPES))]
+        drawing.insert(0, (envelopes, figure_process.submit(envelopes)))
     result.to_npz(args.out)  # atomic: a kill before this line leaves the checkpoint, after it the whole file
     if checkpoint is not None:
         remove_checkpoint(checkpoint)
@@ -162,7 +165,7 @@ def run(args) -> int:
     print()
     print(f"{result.samples} samples in {elapsed:.1f} s on {jax.device_count()} device(s) (compilation included)")
     print(f"wrote results: {os.path.abspath(args.out)}")
-    if figures is not None:
-        for path in figure_process.collect(figures, drawing):
+    for sent, owner in drawing:
+        for path in figure_process.collect(sent, owner):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0

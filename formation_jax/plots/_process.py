@@ -156,6 +156,7 @@ class FigureProcess:
 
     def __init__(self, children: list[_Channel] | None = None):
         self._children = list(children or [])
+        self._sent = 0  # figures submitted so far: the next one goes to the next child
 
     @classmethod
     def start(cls, cache_dir: str | os.PathLike | None = None, children: int = 1) -> FigureProcess:
@@ -183,9 +184,11 @@ class FigureProcess:
 
     def submit(self, figures: list[tuple[str, dict, str]]) -> list:
         """Send every (kind, arrays, path) to be drawn and return at once, so that the command writes its other
-        files meanwhile; :meth:`collect` writes them. Figure i goes to child i mod (live children)."""
+        files meanwhile; :meth:`collect` writes them. The figures go to the live children in turn, carrying on
+        from the last call's (two calls of one figure each go to two children)."""
         live = [c for c in self._children if c.alive()]
-        owner = [live[i % len(live)] if live else None for i in range(len(figures))]
+        owner = [live[(self._sent + i) % len(live)] if live else None for i in range(len(figures))]
+        self._sent += len(figures)
         for child in live:
             child.feed([(kind, kwargs) for (kind, kwargs, _), o in zip(figures, owner, strict=True) if o is child])
         return owner
