@@ -15,17 +15,14 @@ from . import _xla_flags
 _xla_flags.apply()
 
 import importlib.metadata
+from typing import TYPE_CHECKING
 
 from . import _perturbations as perturbations
 from . import plots
 from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._campaigns.checkpoint import CheckpointMismatch as CheckpointMismatch
-from ._campaigns.cost import tracking_cost as tracking_cost
 from ._campaigns.dispersion import Dispersion as Dispersion
 from ._campaigns.dispersion import MonteCarlo as MonteCarlo
-from ._campaigns.montecarlo import MonteCarloResult as MonteCarloResult
-from ._campaigns.montecarlo import monte_carlo as monte_carlo
-from ._campaigns.tuning import tune as tune
 from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController
@@ -34,7 +31,6 @@ from ._io.trajectory import Trajectory as Trajectory
 from ._io.trajectory import read_csv as read_csv
 from ._math import quaternion
 from ._models.absolute import rigid_body
-from ._models.linear import namespace as linear
 from ._models.params import model_params as model_params
 from ._models.relative import namespace as relative
 from ._models.relative.dynamics import FormationState as FormationState
@@ -68,9 +64,45 @@ from ._scenario import Simulation as Simulation
 from ._scenario import Tuning as Tuning
 from ._scenario import load_scenario as load_scenario
 from ._scenario import scenario_from_dict as scenario_from_dict
-from ._solve.adjoint import DiscreteAdjoint as DiscreteAdjoint
-from ._solve.simulate import simulate as simulate
-from ._solve.stm import state_transition_matrix as state_transition_matrix
+
+_LAZY = {
+    "DiscreteAdjoint": "._solve.adjoint",
+    "MonteCarloResult": "._campaigns.montecarlo",
+    "linear": "._models.linear.namespace",
+    "monte_carlo": "._campaigns.montecarlo",
+    "simulate": "._solve.simulate",
+    "state_transition_matrix": "._solve.stm",
+    "tracking_cost": "._campaigns.cost",
+    "tune": "._campaigns.tuning",
+}
+"""What needs diffrax (or optax) at import, imported on first use (PEP 562): ``import formation_jax`` then costs no
+diffrax import, nor does a command that reads its programs back from the cache and so traces nothing."""
+
+if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
+    from ._campaigns.cost import tracking_cost as tracking_cost
+    from ._campaigns.montecarlo import MonteCarloResult as MonteCarloResult
+    from ._campaigns.montecarlo import monte_carlo as monte_carlo
+    from ._campaigns.tuning import tune as tune
+    from ._models.linear import namespace as linear
+    from ._solve.adjoint import DiscreteAdjoint as DiscreteAdjoint
+    from ._solve.simulate import simulate as simulate
+    from ._solve.stm import state_transition_matrix as state_transition_matrix
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    module = importlib.import_module(_LAZY[name], __name__)
+    value = module if name == "linear" else getattr(module, name)
+    globals()[name] = value  # found directly from now on
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 try:
     __version__ = importlib.metadata.version("formation-jax")

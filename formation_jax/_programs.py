@@ -31,7 +31,7 @@ from typing import Any
 
 __all__ = ["cached_program", "enable_program_cache", "program_cache_directory"]
 
-_state: dict[str, Any] = {"dir": None, "source": None}
+_state: dict[str, Any] = {"dir": None, "source": None, "diffrax": None}
 _FORMAT = 1  # bump when the entry layout changes
 
 
@@ -77,7 +77,8 @@ def _source_hash() -> str:
 
 
 def _environment() -> tuple:
-    import diffrax
+    import importlib.metadata
+
     import equinox as eqx
     import jax
     import jaxlib
@@ -89,7 +90,9 @@ def _environment() -> tuple:
     except ImportError:  # pragma: no cover - another equinox layout
         on_error = None
     devices = jax.devices()
-    return (_FORMAT, _source_hash(), jax.__version__, jaxlib.__version__, diffrax.__version__, eqx.__version__,
+    if _state.get("diffrax") is None:  # its version, not the module: reading a program back imports no diffrax
+        _state["diffrax"] = importlib.metadata.version("diffrax")
+    return (_FORMAT, _source_hash(), jax.__version__, jaxlib.__version__, _state["diffrax"], eqx.__version__,
             bool(jax.config.jax_enable_x64), devices[0].platform, getattr(devices[0], "device_kind", ""),
             len(devices), jax.process_count(), os.environ.get("XLA_FLAGS", ""), on_error)
 

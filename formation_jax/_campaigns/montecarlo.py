@@ -67,9 +67,8 @@ import os
 import sys
 import threading
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -86,12 +85,12 @@ from .._models.relative.translation import follower_radius
 from .._orbit.kepler import orbit_radius
 from .._programs import cached_program, program_cache_directory
 from .._scenario import Scenario, _require_x64
-from .._solve.closest_approach import wrap
-from .._solve.integrate import closest_approach
-from .._solve.ode import output_times, result_code
 from .._solve.simulate import simulate
 from .checkpoint import Checkpoint, fingerprint
 from .dispersion import DrawnInputs, MonteCarlo, draw_inputs, sample_key, with_inputs
+
+if TYPE_CHECKING:
+    import diffrax
 
 STATUS_NONFINITE = 100
 """Status of a sample whose solve reported success but whose outputs are not all finite."""
@@ -122,6 +121,8 @@ _STATS = ("mean", "std", "p5", "p50", "p95")
 
 def status_message(code: int) -> str:
     """A short description of a status code."""
+    import diffrax
+
     code = int(code)
     if code == 0:
         return "solved"
@@ -326,6 +327,13 @@ def _follower_leaves(y: FormationState):
 
 
 def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) -> _Solved:
+    # traced only: a campaign whose chunk program is read back from the cache imports no diffrax
+    import diffrax
+
+    from .._solve.closest_approach import wrap
+    from .._solve.integrate import closest_approach
+    from .._solve.ode import output_times, result_code
+
     S, n = inputs.mass_kg.shape
     big, prm = _batched_formation(scenario, inputs)
     p_orbit = prm.p_orbit

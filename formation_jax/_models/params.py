@@ -9,12 +9,16 @@ become the physics' parameters, so that no physics module imports the file forma
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
 from .._orbit.kepler import semi_latus_rectum
 from .._scenario import Scenario
-from .absolute.engine import AbsoluteParams
 from .relative.dynamics import ModelParams
+
+if TYPE_CHECKING:
+    from .absolute.engine import AbsoluteParams
 
 __all__ = ["model_params", "absolute_params"]
 
@@ -51,6 +55,8 @@ def absolute_params(sc: Scenario, prm: ModelParams | None = None) -> AbsolutePar
     """The absolute model's parameters of ``sc`` (seed 000 eq. 64): ``prm`` (default :func:`model_params`), the
     node, and per body (leader first) mass, inertia and the point $r_{c/o}$ (zero for forms 1 and 2, which are
     about the centre of mass)."""
+    from .absolute.engine import AbsoluteParams  # here: the engine imports diffrax, model_params needs none
+
     prm = model_params(sc) if prm is None else prm
     form = sc.simulation.form
     scale = 1.0 if form in (3, 4) else 0.0

@@ -2,26 +2,34 @@
 
 from __future__ import annotations
 
-import diffrax
+from typing import TYPE_CHECKING
+
 import equinox as eqx
 import jax.numpy as jnp
 
 from .._io.trajectory import Trajectory
 from .._math.quaternion import quat_canonical
-from .._models.absolute.engine import solve_absolute
 from .._models.params import absolute_params, model_params
 from .._models.relative.dynamics import FormationState, formation_vector_field, initial_state, leader_track
-from .._models.relative_eci.engine import solve_relative_eci
 from .._programs import cached_program
 from .._scenario import Scenario, _require_x64
-from .adjoint import DiscreteAdjoint
-from .closest_approach import trajectory_fields
-from .integrate import integrate
-from .ode import output_times, result_code
+
+if TYPE_CHECKING:
+    import diffrax
+
+    from .adjoint import DiscreteAdjoint
 
 
 @eqx.filter_jit
 def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inputs, dt0):
+    # the solvers (and diffrax) imported here, where the solve is traced: a process that reads the traced program
+    # back from the cache (formation_jax._programs) imports none of them
+    from .._models.absolute.engine import solve_absolute
+    from .._models.relative_eci.engine import solve_relative_eci
+    from .closest_approach import trajectory_fields
+    from .integrate import integrate
+    from .ode import output_times, result_code
+
     prm = model_params(sc)
     if inputs is None:
         inputs = sc.control  # closed loop when the scenario has a controller
