@@ -90,7 +90,7 @@ def _environment() -> tuple:
     except ImportError:  # pragma: no cover - another equinox layout
         on_error = None
     devices = jax.devices()
-    if _state.get("diffrax") is None:  # its version, not the module: reading a program back imports no diffrax
+    if _state["diffrax"] is None:  # its version, not the module: reading a program back imports no diffrax
         _state["diffrax"] = importlib.metadata.version("diffrax")
     return (_FORMAT, _source_hash(), jax.__version__, jaxlib.__version__, _state["diffrax"], eqx.__version__,
             bool(jax.config.jax_enable_x64), devices[0].platform, getattr(devices[0], "device_kind", ""),

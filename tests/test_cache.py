@@ -252,3 +252,17 @@ def test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error(tmp_path):
         assert r.returncode != 0 and not (tmp_path / "f.toml").exists()
         line = r.stderr.strip().splitlines()[-1]
         assert "the tracking cost is not finite" in line and "max_steps" in line, r.stderr[-2000:]
+
+
+def test_import_formation_jax_imports_no_diffrax_and_the_lazy_names_resolve():
+    # a command that reads its programs back traces nothing, so it need not import diffrax (docs/commands.md)
+    code = ("import sys, formation_jax as fj; assert 'diffrax' not in sys.modules and 'optax' not in sys.modules; "
+            "names = ['simulate', 'monte_carlo', 'MonteCarloResult', 'tune', 'tracking_cost', 'DiscreteAdjoint', "
+            "'state_transition_matrix', 'linear']; assert set(names) <= set(dir(fj)); "
+            "assert all(getattr(fj, n) is not None for n in names) and 'diffrax' in sys.modules; "
+            "assert fj.linear.cw_stm is not None and fj.simulate.__module__ == 'formation_jax._solve.simulate'")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    import formation_jax as fj
+
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        fj.no_such_name  # noqa: B018

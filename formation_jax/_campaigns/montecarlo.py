@@ -602,7 +602,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
         >>> mc.final_position_m.shape, int(mc.failures)
         ((8, 1, 3), 0)
     """
-    return _monte_carlo(**locals())
+    return _monte_carlo(**locals())  # every argument above, by name
 
 
 class SolvedSamples(NamedTuple):
@@ -681,7 +681,7 @@ def _monte_carlo(scenario: Scenario, *, samples, seed, chunk, progress, stepping
         # them as replicated over the global mesh
         scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
 
-    def dispatch(c):  # one chunk, queued on the devices: JAX returns at once and solves it in the background
+    def dispatch(c):  # one chunk handed to the devices, which solve it while this thread goes on (below)
         return _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))
 
     def fetch(queued):  # waits for that chunk: its outputs on the host
