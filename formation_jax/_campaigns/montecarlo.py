@@ -97,10 +97,11 @@ STATUS_NONFINITE = 100
 STATUS_BELOW_SURFACE = 101
 """Status of a sample with a follower below the Earth's surface at an output time."""
 STEPPING = ("auto", "independent", "shared")
-DEFAULT_CHUNK = 1024
-"""Samples per device in one compiled batch: two shared-stepping groups. Against 512 (one group), a 65536-sample
-campaign on 2 cores took 0.3 to 0.5 s less (half the chunk calls, transfers and bookkeeping) and a campaign of up to
-2048 samples solves 2048 (about 50 ms more there)."""
+DEFAULT_CHUNK = 2048
+"""Samples per device in one compiled batch: four shared-stepping groups. Each doubling from one group (512) took a
+65536-sample campaign on 2 cores less time (half the chunk calls, checkpoint files, transfers and bookkeeping:
+``benchmarks/README.md``); the price is that a campaign smaller than a chunk still solves a whole one (up to 4096
+samples on 2 devices)."""
 DEFAULT_GROUP = 512
 """Samples per shared step sequence with ``stepping="shared"``."""
 AXIS = "samples"
@@ -561,7 +562,7 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
     Args:
         scenario: the nominal scenario, with a ``[montecarlo]`` section (or pass ``montecarlo``).
         samples, seed: default from ``[montecarlo]``.
-        chunk: samples **per device** in one compiled batch (default :data:`DEFAULT_CHUNK`, 1024, whatever
+        chunk: samples **per device** in one compiled batch (default :data:`DEFAULT_CHUNK`, 2048, whatever
             ``samples``: a smaller campaign still solves one whole chunk and keeps its first samples). Device memory
             holds at most three chunks (one being fetched, one solving, the next queued); one compilation per chunk
             size.

@@ -27,7 +27,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     mc.add_argument("--samples", type=int, default=None, help="number of samples (default: montecarlo.samples)")
     mc.add_argument("--seed", type=int, default=None, help="random seed (default: montecarlo.seed)")
     mc.add_argument("--chunk", type=int, default=None,
-                    help="samples per device in one compiled batch (default 1024, whatever --samples); bounds device "
+                    help="samples per device in one compiled batch (default 2048, whatever --samples); bounds device "
                          "memory")
     mc.add_argument("--stepping", choices=("auto", "independent", "shared"), default="auto",
                     help="shared: one step size per group of --group samples, error norm the maximum over them "
