@@ -90,3 +90,12 @@ def test_an_error_in_the_child_is_raised_here(tmp_path):
 def test_no_child_draws_here(tmp_path):
     paths = FigureProcess().write(_figures(tmp_path, "none"))
     assert all(open(p, "rb").read()[:4] == b"\x89PNG" for p in paths)
+
+
+@pytest.mark.skipif(not hasattr(os, "nice"), reason="POSIX scheduling priorities")
+def test_lower_priority_lowers_this_process_by_the_niceness():
+    import subprocess
+
+    code = ("import os; from formation_jax.plots._draw import NICENESS, lower_priority; before = os.nice(0); "
+            "lower_priority(); assert os.nice(0) == min(before + NICENESS, 19), (before, os.nice(0))")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -225,9 +225,13 @@ def _tune(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status. ``own_process``: the
+    process is the command's own (:func:`command`), so the command may also change process-wide settings, such as
+    its scheduling priority once only its figures are left to wait for."""
     parser = _build_parser()
     args = parser.parse_args(argv)
+    args.own_process = own_process
     if args.command is None:
         parser.print_help()
         return 2
@@ -260,7 +264,7 @@ def command() -> None:
     worker threads joined when :func:`main` returns; what is left is freeing the runtime's memory and destroying the
     JAX client, 0.5 to 0.8 s after a 65536-sample campaign on 2 cores (``docs/commands.md``, "Exit"). Exceptions
     that escape :func:`main` (a bug) take the normal path, with their traceback."""
-    code = main()
+    code = main(own_process=True)
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -136,6 +136,7 @@ def run(args) -> int:
     solved = None
     if not args.no_plots and jax.process_index() == 0:  # the figure processes import matplotlib meanwhile
         from ..plots import montecarlo as figures
+        from ..plots._draw import lower_priority
         from ..plots._process import start_for_command
 
         figure_process = start_for_command(args, usable_cores())
@@ -143,6 +144,11 @@ def run(args) -> int:
         def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
             scatter = [(*figures.scatter_figure(samples), os.path.join(args.plots, figures.FIG_SCATTER))]
             drawing.append((scatter, figure_process.submit(scatter)))
+            # what is left here (statistics, files, summary) at the figure processes' priority: the figures being
+            # drawn are what the command now waits for, and they had a tenth of a core beside it (a process of
+            # its own only: main() called from Python leaves the caller's priority alone)
+            if args.own_process:
+                lower_priority()
 
     t0 = time.perf_counter()
     try:

@@ -259,16 +259,23 @@ on 2 cores: a cold 1000-sample ``montecarlo`` spent 1.5 s more with the children
 matplotlib imports competing with its tracing and compilation."""
 
 
+def lower_priority() -> None:
+    """This process :data:`NICENESS` lower in priority (POSIX; elsewhere, or where it fails, nothing): the figure
+    processes from their start, the montecarlo command once its samples are solved, when the figures being drawn
+    are what it waits for (then at the same priority as they are)."""
+    if hasattr(os, "nice"):
+        try:
+            os.nice(NICENESS)
+        except OSError:
+            pass
+
+
 def _serve(siblings: list[str]) -> int:
     """The figure process: import matplotlib, fork one sibling per ``"r,w"`` in ``siblings`` (the file descriptors
     of its two pipes: it reads jobs from r and writes replies to w), then serve on standard input and output. A
     sibling is a copy of this process with matplotlib already imported: a second figure process for the price of
     one import (:mod:`formation_jax.plots._process`)."""
-    if hasattr(os, "nice"):  # POSIX
-        try:
-            os.nice(NICENESS)
-        except OSError:
-            pass
+    lower_priority()
     import matplotlib
 
     matplotlib.use("Agg")  # files only, whatever display the command's terminal has
