@@ -749,15 +749,16 @@ def _monte_carlo(scenario: Scenario, *, samples, seed, chunk, progress, stepping
         if not failed:  # while the last checkpoint file is written
             if bar is not None:
                 bar.close()
+            t, p_nominal = np.asarray(nominal.t), np.asarray(nominal_p)
             if solved is not None:
-                solved(SolvedSamples(t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p),
-                                     final_position_m=out["final_position_m"], status=out["status"]))
+                solved(SolvedSamples(t=t, nominal_position_m=p_nominal, final_position_m=out["final_position_m"],
+                                     status=out["status"]))
             stats = _statistics(err_T, out["status"] == 0, err_shape)
     if failed:
         raise failed[0]
     keep_out = math.nan if mc.keep_out_radius_m is None else float(mc.keep_out_radius_m)
     result = MonteCarloResult(
-        t=np.asarray(nominal.t), nominal_position_m=np.asarray(nominal_p), **out,
+        t=t, nominal_position_m=p_nominal, **out,
         **{f"position_error_{s}_m": stats[s] for s in _STATS},
         seed=seed, keep_out_radius_m=keep_out, stepping=stepping, group=group,
     )

@@ -135,14 +135,14 @@ def run(args) -> int:
     drawing = []  # (figures, their owners) sent to the figure processes, in the order they are reported
     solved = None
     if not args.no_plots and jax.process_index() == 0:  # the figure processes import matplotlib meanwhile
-        from ..plots import montecarlo as figures
         from ..plots._draw import lower_priority
         from ..plots._process import start_for_command
+        from ..plots.montecarlo import montecarlo_figures
 
         figure_process = start_for_command(args, usable_cores())
 
         def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
-            scatter = [(*figures.scatter_figure(samples), os.path.join(args.plots, figures.FIG_SCATTER))]
+            scatter = montecarlo_figures(samples, args.plots, kinds=("scatter",))
             drawing.append((scatter, figure_process.submit(scatter)))
             # what is left here (statistics, files, summary) at the figure processes' priority: the figures being
             # drawn are what the command now waits for, and they had a tenth of a core beside it (a process of
@@ -162,7 +162,7 @@ def run(args) -> int:
     if jax.process_index() != 0:  # every process holds the whole result; one writes it
         return 0
     if solved is not None:  # drawn by the figure processes while the results are written
-        envelopes = [(*figures.envelopes_figure(result), os.path.join(args.plots, figures.FIG_ENVELOPES))]
+        envelopes = montecarlo_figures(result, args.plots, kinds=("envelopes",))
         drawing.insert(0, (envelopes, figure_process.submit(envelopes)))
     result.to_npz(args.out)  # atomic: a kill before this line leaves the checkpoint, after it the whole file
     if checkpoint is not None:

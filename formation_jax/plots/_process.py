@@ -66,12 +66,14 @@ class _Channel:
 
     def feed(self, jobs) -> None:
         stream = self.jobs
+        if stream is None:  # closed: its figures are drawn by the command
+            return
 
         def run():  # a thread: a large job fills the pipe while the child writes a reply
             try:
                 for kind, kwargs in jobs:
                     _draw.send(stream, (kind, kwargs))
-            except (OSError, ValueError, AttributeError):
+            except (OSError, ValueError):
                 pass
 
         threading.Thread(target=run, daemon=True).start()

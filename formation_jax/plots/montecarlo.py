@@ -40,12 +40,14 @@ def plot_final_scatter(result, title: str | None = None):
     return _draw.scatter(**scatter_figure(result, title)[1])
 
 
-def montecarlo_figures(result, directory: str | os.PathLike = ".", title: str | None = None
-                       ) -> list[tuple[str, dict, str]]:
-    """Both Monte Carlo figures as (kind, arrays, path) in ``directory`` (:func:`.trajectory.trajectory_figures`)."""
+def montecarlo_figures(result, directory: str | os.PathLike = ".", title: str | None = None,
+                       kinds: tuple[str, ...] = ("envelopes", "scatter")) -> list[tuple[str, dict, str]]:
+    """The Monte Carlo figures ``kinds`` as (kind, arrays, path) in ``directory``
+    (:func:`.trajectory.trajectory_figures`). The scatter needs of ``result`` only ``t``, ``nominal_position_m``,
+    ``final_position_m`` and ``status``: the montecarlo command sends it before the statistics exist."""
     d = os.fspath(directory)
-    return [(*envelopes_figure(result, title), os.path.join(d, FIG_ENVELOPES)),
-            (*scatter_figure(result, title), os.path.join(d, FIG_SCATTER))]
+    figures = {"envelopes": (envelopes_figure, FIG_ENVELOPES), "scatter": (scatter_figure, FIG_SCATTER)}
+    return [(*figures[k][0](result, title), os.path.join(d, figures[k][1])) for k in kinds]
 
 
 def save_montecarlo_figures(result, directory: str | os.PathLike = ".", title: str | None = None) -> list[str]:
