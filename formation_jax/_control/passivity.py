@@ -12,7 +12,7 @@ $\dot\epsilon_e = \tfrac12(\eta_e I + S(\epsilon_e))\omega$ (the desired frame i
 
 import jax.numpy as jnp
 
-from .._math.linalg import matvec
+from .._math.linalg import cross, matvec
 from .._models.relative.rotation import C_r_times, n_r
 from .base import AbstractController, attitude_error
 
@@ -33,7 +33,7 @@ class PassivityController(AbstractController):
         q_e = attitude_error(q, self.attitude)
         eta_e, eps_e = q_e[0], q_e[1:]
         w_r = -lam[3:] * eps_e
-        eps_dot = 0.5 * (eta_e * w + jnp.cross(eps_e, w))
+        eps_dot = 0.5 * (eta_e * w + cross(eps_e, w))
         w_r_dot = -lam[3:] * eps_dot
         s_r = w - w_r
         tau = (matvec(J_f, w_r_dot) + C_r_times(w, wl_fb, J_f, w_r) + n_r(wl_fb, wl_dot_fb, J_f)

@@ -12,7 +12,7 @@ leading axes.
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .linalg import safe_norm, skew
+from .linalg import cross, safe_norm, skew
 from .types import Mat3, Mat4, Quat, Scalar, Vec3
 
 
@@ -22,7 +22,7 @@ def quat_multiply(a: Quat, b: Quat) -> Quat:
     eta_a, eps_a = a[..., :1], a[..., 1:]
     eta_b, eps_b = b[..., :1], b[..., 1:]
     eta = eta_a * eta_b - jnp.sum(eps_a * eps_b, axis=-1, keepdims=True)
-    eps = eta_a * eps_b + eta_b * eps_a + jnp.cross(eps_a, eps_b)
+    eps = eta_a * eps_b + eta_b * eps_a + cross(eps_a, eps_b)
     return jnp.concatenate([eta, eps], axis=-1)
 
 
@@ -53,8 +53,8 @@ def quat_to_matrix(q: Quat) -> Mat3:
 def quat_rotate(q: Quat, v: Vec3) -> Vec3:
     """$R(q) v$ without forming the matrix: $v + 2\\eta(\\epsilon\\times v) + 2\\epsilon\\times(\\epsilon\\times v)$."""
     eta, eps = q[..., :1], q[..., 1:]
-    t = jnp.cross(eps, v)
-    return v + 2.0 * eta * t + 2.0 * jnp.cross(eps, t)
+    t = cross(eps, v)
+    return v + 2.0 * eta * t + 2.0 * cross(eps, t)
 
 
 def quat_rotate_inverse(q: Quat, v: Vec3) -> Vec3:
@@ -114,7 +114,7 @@ def quat_derivative(q: Quat, w: Vec3, stabilization: float = 0.0) -> Quat:
     """
     eta, eps = q[..., :1], q[..., 1:]
     deta = -0.5 * jnp.sum(eps * w, axis=-1, keepdims=True)
-    deps = 0.5 * (eta * w + jnp.cross(eps, w))
+    deps = 0.5 * (eta * w + cross(eps, w))
     dq = jnp.concatenate([deta, deps], axis=-1)
     if stabilization:
         dq = dq + 0.5 * stabilization * (1.0 - jnp.sum(q * q, axis=-1, keepdims=True)) * q

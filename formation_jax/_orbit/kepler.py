@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from .._constants import MU_EARTH
+from .._math.linalg import cross
 from .._math.types import Mat3, Scalar, ScalarLike, Vec3
 
 
@@ -164,17 +165,17 @@ def lvlh_basis(raan, inc, argp, nu) -> tuple[Vec3, Vec3, Vec3]:
 def lvlh_matrix(r: Vec3, v: Vec3) -> Mat3:
     r"""$R_i^l$ of the osculating LVLH frame from an ECI position and velocity: rows $e_r = r/|r|$,
     $e_\theta = e_h\times e_r$, $e_h = h/|h|$, $h = r\times v$ (seed 002 Sec. 2.2; conventions.md)."""
-    h = jnp.cross(r, v)
+    h = cross(r, v)
     e_r = r / jnp.sqrt(jnp.sum(r * r))
     e_h = h / jnp.sqrt(jnp.sum(h * h))
-    return jnp.stack([e_r, jnp.cross(e_h, e_r), e_h])
+    return jnp.stack([e_r, cross(e_h, e_r), e_h])
 
 
 def true_anomaly_from_eci(r: Vec3, v: Vec3, mu: float = MU_EARTH) -> Scalar:
     r"""Osculating true anomaly in $(-\pi, \pi]$ from an ECI state: $e\cos\nu = p/|r| - 1$,
     $e\sin\nu = \sqrt{p/\mu}\,(r\cdot v)/|r|$ with $p = |h|^2/\mu$ (ill-conditioned as $e \to 0$, where
     the perigee is undefined)."""
-    h = jnp.cross(r, v)
+    h = cross(r, v)
     p = jnp.sum(h * h) / mu
     rn = jnp.sqrt(jnp.sum(r * r))
     return jnp.arctan2(jnp.sqrt(p / mu) * jnp.dot(r, v) / rn, p / rn - 1.0)

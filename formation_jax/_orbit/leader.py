@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._math.linalg import cross
 from .kepler import lvlh_matrix
 
 E_Z = (0.0, 0.0, 1.0)
@@ -47,7 +48,7 @@ class OsculatingFrame(eqx.Module):
 def frame_rate(r: Float[Array, "3"], v: Float[Array, "3"], a_pert: Float[Array, "3"]) -> Float[Array, "3"]:
     r"""$\omega_l = [|r| a_h/|h|, 0, |h|/|r|^2]$ (LVLH components) from ECI $r$, $v$ and the perturbing
     acceleration $a_p$ (ECI), $a_h = a_p\cdot e_h$."""
-    h = jnp.cross(r, v)
+    h = cross(r, v)
     hn = jnp.sqrt(jnp.sum(h * h))
     rn2 = jnp.sum(r * r)
     rn = jnp.sqrt(rn2)

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._constants import MU_EARTH
-from .._math.linalg import safe_norm
+from .._math.linalg import cross, safe_norm
 from .._math.types import Scalar, ScalarLike, Vec3, Vec6
 from .._perturbations.acceleration import perturbing_acceleration
 from .._programs import cached_program
@@ -103,7 +103,7 @@ def _eci_to_nonsingular(r, v, mu):
     position in the node frame give $e_x$, $e_y$ and the true argument of latitude $\theta$, and
     $u = \theta + (M - \nu)$ with $e\cos\nu = e_x\cos\theta + e_y\sin\theta$, $e\sin\nu = e_x\sin\theta -
     e_y\cos\theta$ (Vallado, Fundamentals of Astrodynamics and Applications, 4th ed., Algorithm 9)."""
-    h = jnp.cross(r, v)
+    h = cross(r, v)
     inc = jnp.arctan2(jnp.sqrt(h[0] * h[0] + h[1] * h[1]), h[2])
     raan = jnp.arctan2(h[0], -h[1])
     R = _node_matrix(inc, raan)
@@ -251,7 +251,7 @@ def relative_state_from_roe(r_l: Vec3, v_l: Vec3, roe: Vec6, omega_l: Vec3,
     r_f, v_f = _nonsingular_to_eci(*ns_f, mu)
     R_i_l = lvlh_matrix(r_l, v_l)
     p = R_i_l @ (r_f - r_l)
-    return p, R_i_l @ (v_f - v_l) - jnp.cross(omega_l, p)
+    return p, R_i_l @ (v_f - v_l) - cross(omega_l, p)
 
 
 def roe_from_relative_state(r_l: Vec3, v_l: Vec3, p: Vec3, v: Vec3, omega_l: Vec3,
@@ -271,7 +271,7 @@ def roe_from_relative_state(r_l: Vec3, v_l: Vec3, p: Vec3, v: Vec3, omega_l: Vec
     """
     R_l_i = lvlh_matrix(r_l, v_l).T
     r_f = r_l + R_l_i @ p
-    v_f = v_l + R_l_i @ (v + jnp.cross(omega_l, p))
+    v_f = v_l + R_l_i @ (v + cross(omega_l, p))
     return _roe_from_nonsingular(_eci_to_nonsingular(r_l, v_l, mu), _eci_to_nonsingular(r_f, v_f, mu))
 
 

@@ -5,10 +5,9 @@ $h = |r| - R_E$. Frame-free: r, v and k (the Earth's spin axis) in any one set o
 inertial velocity.
 """
 
-import jax.numpy as jnp
 
 from .._constants import OMEGA_EARTH, R_EARTH
-from .._math.linalg import safe_norm
+from .._math.linalg import cross, safe_norm
 from .._math.types import ScalarLike, Vec3
 from .atmosphere import density
 
@@ -17,7 +16,7 @@ def drag_acceleration(r: Vec3, v: Vec3, k: Vec3, cd_area_over_mass: ScalarLike,
                       density_fn=density, omega_e: float = OMEGA_EARTH,
                       r_e: float = R_EARTH) -> Vec3:
     """Drag acceleration; ``cd_area_over_mass`` is the ballistic factor $C_d A / m$ [m^2/kg]."""
-    v_rel = v - omega_e * jnp.cross(k, r)
+    v_rel = v - omega_e * cross(k, r)
     h = safe_norm(r) - r_e
     rho = density_fn(h)
     return -0.5 * rho * cd_area_over_mass * safe_norm(v_rel, keepdims=True) * v_rel

@@ -58,6 +58,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..._io.trajectory import Trajectory
+from ..._math.linalg import cross
 from ..._math.quaternion import (
     quat_canonical,
     quat_conjugate,
@@ -166,7 +167,7 @@ def _bodies(y: AbsoluteState, ap: AbsoluteParams) -> _Bodies:
         w_eci = jnp.einsum("nij,nj->ni", R, y.w)
         u_o = jnp.einsum("nij,nj->ni", R, y.u)
     rc = jnp.einsum("nij,nj->ni", R, ap.r_c_o)
-    return _Bodies(d_c=y.d + rc, u_c=u_o + jnp.cross(w_eci, rc), R=R, w_eci=w_eci)  # eq. 24
+    return _Bodies(d_c=y.d + rc, u_c=u_o + cross(w_eci, rc), R=R, w_eci=w_eci)  # eq. 24
 
 
 class _Leader(eqx.Module):
@@ -196,7 +197,7 @@ def _leader(y: AbsoluteState, b: _Bodies, ap: AbsoluteParams) -> _Leader:
     else:
         fr = None
         r2 = jnp.sum(r_c * r_c)
-        h = jnp.cross(r_c, v_c)
+        h = cross(r_c, v_c)
         R_i_l = lvlh_matrix(r_c, v_c)
         nu_dot = jnp.sqrt(jnp.sum(h * h)) / r2
         # held in LVLH: omega_{i,lb} = omega_{i,l} = h / r^2, whose rate is -2 (r . v) / r^2 omega_{i,l}
@@ -204,7 +205,7 @@ def _leader(y: AbsoluteState, b: _Bodies, ap: AbsoluteParams) -> _Leader:
     if prm.attitude_mode == "free":
         w_b = b.R[0].T @ w
         if prm.leader:
-            w_dot = b.R[0] @ (prm.J_l_inv @ (tau - jnp.cross(w_b, prm.J_l @ w_b)))  # body -> ECI
+            w_dot = b.R[0] @ (prm.J_l_inv @ (tau - cross(w_b, prm.J_l @ w_b)))  # body -> ECI
         else:
             w_dot = b.R[0] @ leader_angular_acceleration_free(w_b, prm.J_l, prm.J_l_inv)  # body -> ECI
     else:
@@ -216,7 +217,7 @@ def _nu(R_i_l, raan, argp):
     """True anomaly (in (-pi, pi]) from the LVLH frame: the argument of latitude minus the argument of perigee."""
     node = jnp.stack([jnp.cos(raan), jnp.sin(raan), jnp.zeros_like(raan)])
     e_r, e_h = R_i_l[0], R_i_l[2]
-    u = jnp.arctan2(jnp.dot(e_r, jnp.cross(e_h, node)), jnp.dot(e_r, node))
+    u = jnp.arctan2(jnp.dot(e_r, cross(e_h, node)), jnp.dot(e_r, node))
     nu = u - argp
     return jnp.arctan2(jnp.sin(nu), jnp.cos(nu))
 
@@ -281,8 +282,8 @@ def spatial_solve(J_inv, m, r_c_o, x):
     1/m)$: $\dot\omega = J_c^{-1}(x_1 - r_{c/o}\times x_2)$, $a = r_{c/o}\times\dot\omega + x_2/m$. All in one
     set of components (those of ``J_inv`` and ``r_c_o``).
     """
-    w_dot = J_inv @ (x[:3] - jnp.cross(r_c_o, x[3:]))
-    return jnp.concatenate([w_dot, jnp.cross(r_c_o, w_dot) + x[3:] / m])
+    w_dot = J_inv @ (x[:3] - cross(r_c_o, x[3:]))
+    return jnp.concatenate([w_dot, cross(r_c_o, w_dot) + x[3:] / m])
 
 
 def _to_point_and_components(ap: AbsoluteParams, R, r_c_o_b, F_c_eci):
@@ -375,7 +376,7 @@ def _q_i_l(raan, inc, u):
 
 def _transport(omega, p, perturbed: bool):
     """$\\omega_l\\times p$ (LVLH); the Keplerian leader's $\\dot\\nu e_h\\times p$ as the relative model writes it."""
-    return jnp.cross(omega, p) if perturbed else frame_transport(omega[2], p)
+    return cross(omega, p) if perturbed else frame_transport(omega[2], p)
 
 
 def absolute_initial_state(sc: Scenario, ap: AbsoluteParams) -> AbsoluteState:
@@ -397,7 +398,7 @@ def absolute_initial_state(sc: Scenario, ap: AbsoluteParams) -> AbsoluteState:
     w_eci = jnp.einsum("nij,nj->ni", R, w_b)
     rc = jnp.einsum("nij,nj->ni", R, ap.r_c_o)
     d_o = d_c - rc
-    u_o = u_c - jnp.cross(w_eci, rc)  # eq. 24
+    u_o = u_c - cross(w_eci, rc)  # eq. 24
     if ap.inertial:
         u, w = u_o, w_eci
     else:

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..._constants import MU_EARTH
+from ..._math.linalg import cross
 from ..._math.quaternion import quat_derivative, quat_rotate_inverse
 from ..._orbit.kepler import (
     e_h_cross,
@@ -145,14 +146,14 @@ class LeaderKinematics(eqx.Module):
     def transport(self, p):
         """$\\omega_l\\times p$: the velocity LVLH's rotation gives a point at ``p`` (LVLH components)."""
         if self.perturbed:
-            return jnp.cross(self.omega, p)
+            return cross(self.omega, p)
         return frame_transport(self.nu_dot, p)
 
     def transport_rate(self, p, v):
         """$\\tfrac{d}{dt}(\\omega_l\\times p) = \\dot\\omega_l\\times p + \\omega_l\\times v$ (v = dp/dt seen
         in LVLH)."""
         if self.perturbed:
-            return jnp.cross(self.omega_dot, p) + jnp.cross(self.omega, v)
+            return cross(self.omega_dot, p) + cross(self.omega, v)
         return e_h_cross(self.nu_ddot * p + self.nu_dot * v)
 
     def relative_acceleration(self, p, v, force_over_mass, mu):
@@ -210,7 +211,7 @@ def _perturbed_leader_kinematics(y: FormationState, prm: ModelParams) -> LeaderK
         if prm.gravity_gradient:
             r_lb = quat_rotate_inverse(y.q_l, jnp.stack([fr.r, 0.0 * fr.r, 0.0 * fr.r]))
             tau = gravity_gradient_torque(r_lb, prm.J_l, prm.mu)
-        w_l_dot = prm.J_l_inv @ (tau - jnp.cross(w_l, prm.J_l @ w_l))
+        w_l_dot = prm.J_l_inv @ (tau - cross(w_l, prm.J_l @ w_l))
         q_l_dot = quat_derivative(y.q_l, w_l - w_il_lb, QUATERNION_STABILIZATION)
         w_state_dot = w_l_dot
     else:

@@ -18,7 +18,7 @@ $\omega_{l,lb}$); here it appears as the $J_f S(\cdot)$ term of $C_r$.
 
 import jax.numpy as jnp
 
-from ..._math.linalg import matvec, skew
+from ..._math.linalg import cross, matvec, skew
 from ..._math.quaternion import quat_rotate_inverse
 from ..._math.types import Mat3, Quat, Vec3
 
@@ -31,27 +31,27 @@ def C_r(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, J_f: Mat3) -> Mat3:
 
 def n_r(w_i_lb_fb: Vec3, wdot_i_lb_fb: Vec3, J_f: Mat3) -> Vec3:
     r"""$n_r = S(\omega_l)J_f\omega_l + J_f\dot\omega_l$ with $\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$ (eq. 29)."""
-    return jnp.cross(w_i_lb_fb, matvec(J_f, w_i_lb_fb)) + matvec(J_f, wdot_i_lb_fb)
+    return cross(w_i_lb_fb, matvec(J_f, w_i_lb_fb)) + matvec(J_f, wdot_i_lb_fb)
 
 
 def C_r_times(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, J_f: Mat3, x: Vec3) -> Vec3:
     r"""$C_r x$ without building $C_r$ (eq. 28): $J_f(\omega_l\times x) + \omega_l\times J_f x
     - (J_f(\omega + \omega_l))\times x$, $\omega_l = R^{fb}_{lb}\omega^{lb}_{i,lb}$."""
-    return (matvec(J_f, jnp.cross(w_i_lb_fb, x)) + jnp.cross(w_i_lb_fb, matvec(J_f, x))
-            - jnp.cross(matvec(J_f, w_lb_fb_fb + w_i_lb_fb), x))
+    return (matvec(J_f, cross(w_i_lb_fb, x)) + cross(w_i_lb_fb, matvec(J_f, x))
+            - cross(matvec(J_f, w_lb_fb_fb + w_i_lb_fb), x))
 
 
 def n_r_free_leader(q_lb_fb: Quat, w_i_lb_lb: Vec3, J_f: Mat3, J_l: Mat3) -> Vec3:
     r"""Eq. (29) as printed, for a torque-free leader:
     $S(R\omega_l)J_f R\omega_l - J_f R J_l^{-1} S(\omega_l) J_l\omega_l$, $R = R^{fb}_{lb}$."""
     wl_fb = quat_rotate_inverse(q_lb_fb, w_i_lb_lb)
-    tmp = jnp.linalg.solve(J_l, jnp.cross(w_i_lb_lb, J_l @ w_i_lb_lb))
-    return jnp.cross(wl_fb, J_f @ wl_fb) - J_f @ quat_rotate_inverse(q_lb_fb, tmp)
+    tmp = jnp.linalg.solve(J_l, cross(w_i_lb_lb, J_l @ w_i_lb_lb))
+    return cross(wl_fb, J_f @ wl_fb) - J_f @ quat_rotate_inverse(q_lb_fb, tmp)
 
 
 def leader_angular_acceleration_free(w_i_lb_lb: Vec3, J_l: Mat3, J_l_inv: Mat3) -> Vec3:
     r"""Torque-free Euler equation, $\dot\omega = -J_l^{-1}(\omega\times J_l\omega)$ (seed 002 eq. 20)."""
-    return -matvec(J_l_inv, jnp.cross(w_i_lb_lb, matvec(J_l, w_i_lb_lb)))
+    return -matvec(J_l_inv, cross(w_i_lb_lb, matvec(J_l, w_i_lb_lb)))
 
 
 def relative_angular_acceleration(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, wdot_i_lb_fb: Vec3,
@@ -65,5 +65,5 @@ def relative_angular_acceleration(w_lb_fb_fb: Vec3, w_i_lb_fb: Vec3, wdot_i_lb_f
     $\tau^{fb}$; the leader contributes through $\dot\omega_l$.
     """
     w_f = w_lb_fb_fb + w_i_lb_fb
-    return (matvec(J_f_inv, torque_fb - jnp.cross(w_f, matvec(J_f, w_f)))
-            + jnp.cross(w_lb_fb_fb, w_i_lb_fb) - wdot_i_lb_fb)
+    return (matvec(J_f_inv, torque_fb - cross(w_f, matvec(J_f, w_f)))
+            + cross(w_lb_fb_fb, w_i_lb_fb) - wdot_i_lb_fb)

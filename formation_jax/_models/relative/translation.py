@@ -11,6 +11,7 @@ $\ddot r_l = (\ddot r_l - \dot\nu^2 r_l) e_r + \dots$); the equation itself is e
 import jax.numpy as jnp
 
 from ..._constants import MU_EARTH
+from ..._math.linalg import cross
 from ..._math.types import Mat3, Scalar, ScalarLike, Vec3
 
 
@@ -101,5 +102,5 @@ def relative_acceleration_rotating(p: Vec3, v: Vec3, r_l: ScalarLike, omega: Vec
     g = (mu / r_f**3)[..., None]
     zero = jnp.zeros_like(k)
     gravity = -g * p + jnp.stack([mu * k, zero, zero], axis=-1)
-    return (gravity - 2.0 * jnp.cross(omega, v) - jnp.cross(omega_dot, p) - jnp.cross(omega, jnp.cross(omega, p))
+    return (gravity - 2.0 * cross(omega, v) - cross(omega_dot, p) - cross(omega, cross(omega, p))
             + force_over_mass)

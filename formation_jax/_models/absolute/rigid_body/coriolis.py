@@ -43,6 +43,7 @@ Reference: seed 000 (Ploen, Hadaegh, Scharf), eqs. 15-16, 21-22, 30-33, 38-39, 4
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from ...._math.linalg import cross
 from .spatial import (
     inertia_about_point,
     skew,
@@ -190,8 +191,8 @@ def coriolis_c4_fossen(m: Scalar, J_c: Mat3, r_c_o: Vec3, omega: Vec3, v_o: Vec3
     """
     r_c_o = jnp.asarray(r_c_o)
     J_o = inertia_about_point(m, J_c, r_c_o)
-    off = -m * skew(jnp.cross(omega, r_c_o)) - m * skew(v_o)  # eq. 58
-    top = -skew(J_o @ omega) + m * skew(jnp.cross(v_o, r_c_o))  # eq. 58
+    off = -m * skew(cross(omega, r_c_o)) - m * skew(v_o)  # eq. 58
+    top = -skew(J_o @ omega) + m * skew(cross(v_o, r_c_o))  # eq. 58
     return _blocks(top, off, off, jnp.zeros_like(off))
 
 

@@ -1,0 +1,67 @@
+"""The small linear-algebra helpers: values equal to numpy's, and derivatives (custom JVP rules in multiply-and-sum
+form) equal to the derivatives of the plain formulas, in forward and reverse mode, broadcast shapes included."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from formation_jax._math.linalg import cross, matvec
+
+RNG = np.random.default_rng(7)
+
+
+def _plain_matvec(A, x):
+    return jnp.sum(A * x[..., None, :], axis=-1)
+
+
+SHAPES = [((3,), (3,)), ((4, 3), (4, 3)), ((3,), (5, 3)), ((2, 1, 3), (4, 3))]
+
+
+@pytest.mark.parametrize("sa,sb", SHAPES)
+def test_cross_value_and_derivatives(sa, sb):
+    a, b = RNG.normal(size=sa), RNG.normal(size=sb)
+    np.testing.assert_array_equal(cross(a, b), jnp.cross(a, b))
+    np.testing.assert_allclose(cross(a, b), np.cross(a, b), rtol=1e-14, atol=1e-14)
+    da, db = RNG.normal(size=sa), RNG.normal(size=sb)
+    for tangents in ((da, db), (da, jnp.zeros(sb)), (jnp.zeros(sa), db)):
+        _, t = jax.jvp(cross, (a, b), tangents)
+        _, t_ref = jax.jvp(jnp.cross, (a, b), tangents)
+        np.testing.assert_allclose(t, t_ref, rtol=1e-13, atol=1e-14)
+    ct = RNG.normal(size=np.broadcast_shapes(sa, sb))
+    got = jax.vjp(cross, a, b)[1](ct)
+    ref = jax.vjp(jnp.cross, a, b)[1](ct)
+    for g, r in zip(got, ref, strict=True):
+        assert g.shape == r.shape
+        np.testing.assert_allclose(g, r, rtol=1e-13, atol=1e-14)
+    # one argument differentiated, the other a constant (a symbolic-zero tangent)
+    g_b = jax.grad(lambda b: jnp.sum(ct * cross(a, b)))(b)
+    np.testing.assert_allclose(g_b, jax.grad(lambda b: jnp.sum(ct * jnp.cross(a, b)))(b), rtol=1e-13, atol=1e-14)
+    check_grads(cross, (a, b), order=2 if sa == sb == (3,) else 1, modes=("fwd", "rev"))
+
+
+@pytest.mark.parametrize("sA,sx", [((3, 3), (3,)), ((5, 3, 3), (5, 3)), ((3, 3), (4, 3)), ((6, 3, 3), (3,))])
+def test_matvec_value_and_derivatives(sA, sx):
+    A, x = RNG.normal(size=sA), RNG.normal(size=sx)
+    np.testing.assert_allclose(matvec(A, x), np.einsum("...ij,...j->...i", A, x), rtol=1e-14, atol=1e-14)
+    dA, dx = RNG.normal(size=sA), RNG.normal(size=sx)
+    for tangents in ((dA, dx), (dA, jnp.zeros(sx)), (jnp.zeros(sA), dx)):
+        _, t = jax.jvp(matvec, (A, x), tangents)
+        _, t_ref = jax.jvp(_plain_matvec, (A, x), tangents)
+        np.testing.assert_allclose(t, t_ref, rtol=1e-13, atol=1e-14)
+    ct = RNG.normal(size=jnp.broadcast_shapes(sA[:-1], sx))
+    got = jax.vjp(matvec, A, x)[1](ct)
+    ref = jax.vjp(_plain_matvec, A, x)[1](ct)
+    for g, r in zip(got, ref, strict=True):
+        assert g.shape == r.shape
+        np.testing.assert_allclose(g, r, rtol=1e-13, atol=1e-14)
+    check_grads(matvec, (A, x), order=2 if sx == (3,) and sA == (3, 3) else 1, modes=("fwd", "rev"))
+
+
+def test_derivatives_under_jit_and_vmap():
+    a, b, ct = (RNG.normal(size=(8, 3)) for _ in range(3))
+    f = jax.jit(jax.vmap(lambda a, b, ct: jax.vjp(cross, a, b)[1](ct)))
+    ref = jax.vmap(lambda a, b, ct: jax.vjp(jnp.cross, a, b)[1](ct))(a, b, ct)
+    for g, r in zip(f(a, b, ct), ref, strict=True):
+        np.testing.assert_allclose(g, r, rtol=1e-13, atol=1e-14)
