@@ -117,6 +117,35 @@ def true_anomaly_accel(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float =
     return -2.0 * (mu / p**3) * e * jnp.sin(nu) * (1.0 + e * jnp.cos(nu)) ** 3
 
 
+@jax.custom_jvp
+def sincos(x: ScalarLike) -> tuple[Scalar, Scalar]:
+    """$(\\sin x, \\cos x)$, each computed once.
+
+    Why: XLA copies an elementwise operation into every fused kernel that reads it, so the cosine of the true anomaly,
+    read by the radius, both rates and the frame, was evaluated several times per vector-field evaluation, each a
+    call into libm. The optimization barrier keeps one value for all of them, and the tangent rule reuses the pair
+    instead of evaluating the other function again."""
+    x = jnp.asarray(x)
+    return jax.lax.optimization_barrier((jnp.sin(x), jnp.cos(x)))
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def keplerian_rates(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float = MU_EARTH):
+    """$(r_l, \\dot r_l, \\dot\\nu, \\ddot\\nu)$ of :func:`orbit_radius`, :func:`radius_rate`, :func:`true_anomaly_rate`
+    and :func:`true_anomaly_accel` together, from one sine-cosine pair of $\\nu$; also the pair $(\\sin\\nu, \\cos\\nu)$
+    for :func:`eci_z_in_lvlh`."""
+    sn, cn = sincos(nu)
+    g = 1.0 + e * cn
+    mp3 = mu / p**3
+    return p / g, jnp.sqrt(mu / p) * e * sn, jnp.sqrt(mp3) * g**2, -2.0 * mp3 * e * sn * g**3, (sn, cn)
+
+
 def e_h_cross(x: Vec3) -> Vec3:
     r"""$e_h \times x = [-x_2, x_1, 0]$ in LVLH components (batched over leading axes of ``x``)."""
     return jnp.stack([-x[..., 1], x[..., 0], jnp.zeros_like(x[..., 0])], axis=-1)
@@ -148,12 +177,16 @@ def R_i_l(raan: ScalarLike, inc: ScalarLike, argp: ScalarLike, nu: ScalarLike) -
     return rot_z(argp + nu) @ rot_x(inc) @ rot_z(raan)
 
 
-def eci_z_in_lvlh(inc: ScalarLike, argp: ScalarLike, nu: ScalarLike) -> Vec3:
+def eci_z_in_lvlh(inc: ScalarLike, argp: ScalarLike, nu: ScalarLike, trig=None) -> Vec3:
     """LVLH components of the ECI z axis (third column of $R_i^l$):
-    $[\\sin i\\sin u, \\sin i\\cos u, \\cos i]$, $u = \\omega + \\nu$."""
-    u = argp + nu
+    $[\\sin i\\sin u, \\sin i\\cos u, \\cos i]$, $u = \\omega + \\nu$. ``trig``: $(\\sin\\nu, \\cos\\nu)$ if already
+    computed (:func:`sincos`)."""
+    # sin u and cos u by the angle-addition formulas, from the sine and cosine of nu the orbit rates take: one
+    # sine-cosine pair per vector-field evaluation instead of two (argp's are loop-invariant), to rounding the same
+    sn, cn = sincos(nu) if trig is None else trig
+    sw, cw = jnp.sin(argp), jnp.cos(argp)
     si = jnp.sin(inc)
-    return jnp.stack([si * jnp.sin(u), si * jnp.cos(u), jnp.cos(inc)])
+    return jnp.stack([si * (sw * cn + cw * sn), si * (cw * cn - sw * sn), jnp.cos(inc)])
 
 
 def lvlh_basis(raan, inc, argp, nu) -> tuple[Vec3, Vec3, Vec3]:

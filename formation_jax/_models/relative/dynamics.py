@@ -34,10 +34,8 @@ from ..._orbit.kepler import (
     eci_z_in_lvlh,
     elements_to_eci,
     frame_transport,
-    orbit_radius,
-    radius_rate,
+    keplerian_rates,
     semi_latus_rectum,
-    true_anomaly_accel,
     true_anomaly_from_eci,
     true_anomaly_rate,
 )
@@ -169,9 +167,7 @@ def leader_kinematics(y: FormationState, prm: ModelParams) -> LeaderKinematics:
     if prm.leader:
         return _perturbed_leader_kinematics(y, prm)
     nu = y.nu
-    r_l = orbit_radius(prm.p_orbit, prm.e, nu)
-    nu_dot = true_anomaly_rate(prm.p_orbit, prm.e, nu, prm.mu)
-    nu_ddot = true_anomaly_accel(prm.p_orbit, prm.e, nu, prm.mu)
+    r_l, r_l_dot, nu_dot, nu_ddot, trig = keplerian_rates(prm.p_orbit, prm.e, nu, prm.mu)
     zero3 = jnp.zeros_like(y.w_l)
     e_h = jnp.array([0.0, 0.0, 1.0], dtype=y.w_l.dtype)
     # omega^{lb}_{i,l} = R^{lb}_l nu_dot e_h
@@ -188,10 +184,10 @@ def leader_kinematics(y: FormationState, prm: ModelParams) -> LeaderKinematics:
         w_state_dot = zero3
     return LeaderKinematics(
         r_l=r_l,
-        r_l_dot=radius_rate(prm.p_orbit, prm.e, nu, prm.mu),
+        r_l_dot=r_l_dot,
         nu_dot=nu_dot,
         nu_ddot=nu_ddot,
-        k_l=eci_z_in_lvlh(prm.inc, prm.argp, nu),
+        k_l=eci_z_in_lvlh(prm.inc, prm.argp, nu, trig),
         w_l=w_l,
         w_l_dot=w_l_dot,
         q_l_dot=q_l_dot,
