@@ -5,8 +5,9 @@ on, rtol = atol = 1e-8, Tsit5). For each adjoint it measures, on one jit-compile
 
 - *forward*: one evaluation of J, ``jax.jit(fj.tracking_cost)`` (the adjoint plays no part in it);
 - *gradient*: ``jax.jit(jax.grad(J))`` with respect to the whole scenario (every floating-point leaf) for the
-  reverse-mode adjoints: ``fj.DiscreteAdjoint()`` (the package's default; also with respect to the 12 gains
-  only, ``gains``, what ``fj.tune`` differentiates), ``diffrax.RecursiveCheckpointAdjoint()`` (diffrax's default,
+  reverse-mode adjoints: ``tracking_cost``'s default, ``fj.DiscreteAdjoint(max_steps=1024)`` (``default``; also
+  with respect to the 12 gains only, ``gains``, what ``fj.tune`` differentiates), the same storing the class's
+  default of 4096 steps (``stored4096``, 12 gains), ``diffrax.RecursiveCheckpointAdjoint()`` (diffrax's default,
   ``recursive``: whole scenario and gains only), the same with ``checkpoints=k``, and
   ``diffrax.BacksolveAdjoint()``; for forward mode, ``jax.jit(jax.jacfwd(J))`` over the
   12 gains only, with ``diffrax.ForwardMode()``;
@@ -68,7 +69,7 @@ from _common import git_commit, package_version, usable_cpu_count  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "examples" / "seed_tuning.toml"
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "gradients.json"
-ADJOINT_KINDS = ("default", "gains", "recursive", "checkpoints", "backsolve", "forward")
+ADJOINT_KINDS = ("default", "gains", "stored4096", "recursive", "checkpoints", "backsolve", "forward")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -83,7 +84,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help=f"adjoints to run, comma-separated, from {', '.join(ADJOINT_KINDS)} (default all)")
     ap.add_argument("--backsolve-horizons", default=None,
                     help='horizons [s] for BacksolveAdjoint (default "50,100"; --quick: "50")')
-    ap.add_argument("--repeats", type=int, default=None, help="steady-state calls per measurement (default 5)")
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="rounds of 3 forward and 3 gradient calls per measurement (default 40)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON results (default {DEFAULT_OUT})")
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: horizons 100, 200 s, 2 repeats (explicit flags still win)")
@@ -93,7 +95,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.backsolve_horizons is None:
         args.backsolve_horizons = "50" if args.quick else "50,100"
     if args.repeats is None:
-        args.repeats = 2 if args.quick else 5
+        args.repeats = 2 if args.quick else 40
     try:
         args.horizon_list = [float(h) for h in args.horizons.split(",") if h.strip()]
         args.backsolve_list = [float(h) for h in args.backsolve_horizons.split(",") if h.strip()]
@@ -125,11 +127,15 @@ def at_horizon(sc: fj.Scenario, horizon_s: float) -> fj.Scenario:
 def adjoint_configs(args) -> list[dict]:
     """``name``, ``mode`` ("reverse" | "reverse-gains" | "forward") and the diffrax adjoint of each configuration."""
     out = []
+    # adjoint None: tracking_cost's default, fj.DiscreteAdjoint(max_steps=1024) (what tune uses)
     if "default" in args.adjoint_kinds:
-        out.append({"name": "fj.DiscreteAdjoint() (default)", "mode": "reverse",
-                    "adjoint": fj.DiscreteAdjoint(), "horizons": args.horizon_list})
+        out.append({"name": "default: DiscreteAdjoint(max_steps=1024)", "mode": "reverse", "reference": True,
+                    "adjoint": None, "horizons": args.horizon_list})
     if "gains" in args.adjoint_kinds:
-        out.append({"name": "fj.DiscreteAdjoint(), w.r.t. the 12 gains (what tune does)",
+        out.append({"name": "default, w.r.t. the 12 gains (what tune does)",
+                    "mode": "reverse-gains", "adjoint": None, "horizons": args.horizon_list})
+    if "stored4096" in args.adjoint_kinds:
+        out.append({"name": "fj.DiscreteAdjoint() (4096 steps stored), 12 gains",
                     "mode": "reverse-gains", "adjoint": fj.DiscreteAdjoint(), "horizons": args.horizon_list})
     if "recursive" in args.adjoint_kinds:
         out.append({"name": "RecursiveCheckpointAdjoint() (diffrax's default)", "mode": "reverse",
@@ -225,16 +231,21 @@ def time_pair(f_fwd, f_grad, sc, repeats: int, block: int = 3) -> tuple[dict, ob
     ~0.4 ms per call here, which would flatter the ratio of sub-millisecond programs). Each of the ``repeats``
     rounds times ``block`` forward calls, then ``block`` gradient calls: blocks rather than strict alternation,
     because the first call after the other program runs slower (the CPU runtime's worker threads are still
-    spinning), and rounds so that a change of machine load hits both. Medians over all calls. With one
-    repeat there is no warm-up call (for the slow BacksolveAdjoint) and one call each."""
+    spinning), and rounds so that a change of machine load hits both. The times are medians over all calls; the
+    gradient's cost in forward simulations is the median over the rounds of each round's ratio (its gradient
+    median over its forward median), a paired measurement: on a shared machine whose speed drifts by tens of
+    percent within seconds, each round's two programs run at nearly the same speed. With one repeat there is no
+    warm-up call (for the slow BacksolveAdjoint) and one call each."""
     jax.block_until_ready(f_fwd(sc))
     if repeats > 1:
         jax.block_until_ready(f_grad(sc))
     else:
         block = 1
-    fw, fc, gw, gc = [], [], [], []
+    fw, fc, gw, gc, ratios, ratios_cpu = [], [], [], [], [], []
     g = None
+    med = statistics.median
     for _ in range(repeats):
+        n = len(fw)
         for f, wall, cpu in ((f_fwd, fw, fc), (f_grad, gw, gc)):
             for _ in range(block):
                 c0, t0 = time.process_time(), time.perf_counter()
@@ -243,10 +254,12 @@ def time_pair(f_fwd, f_grad, sc, repeats: int, block: int = 3) -> tuple[dict, ob
                 cpu.append(time.process_time() - c0)
                 if f is f_grad:
                     g = out
-    med = statistics.median
+        ratios.append(med(gw[n:]) / med(fw[n:]))
+        ratios_cpu.append(med(gc[n:]) / max(med(fc[n:]), 1e-12))
     return {"forward_wall_s": med(fw), "forward_cpu_s": med(fc), "grad_wall_s": med(gw), "grad_cpu_s": med(gc),
-            "forward_wall_all_s": fw, "grad_wall_all_s": gw,
-            "grad_cost_in_forwards": med(gw) / med(fw), "grad_cost_in_forwards_cpu": med(gc) / med(fc)}, g
+            "forward_wall_all_s": fw, "grad_wall_all_s": gw, "round_ratios": ratios,
+            "grad_cost_in_forwards": med(ratios), "grad_cost_in_forwards_cpu": med(ratios_cpu),
+            "ratio_of_medians": med(gw) / med(fw)}, g
 
 
 def solver_steps(sc: fj.Scenario) -> dict:
@@ -435,8 +448,7 @@ def main(argv=None) -> int:
             grad_jit = gradient_function(cfg)
             grad, tl, tc = compile_timed(grad_jit, scs[cfg["horizons"][0]])
             row.update(trace_lower_s=tl, compile_s=tc, memory=memory_of(grad), by_horizon=[])
-            is_default = cfg["name"].endswith("(default)")
-            if is_default:
+            if cfg.get("reference"):
                 ref_grad = grad
             diffs = []
             for h in cfg["horizons"]:

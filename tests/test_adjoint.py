@@ -7,6 +7,7 @@ shows up as an O(1) difference. Finite differences are checked in test_control.p
 1e-14 on the gains)."""
 
 import copy
+import dataclasses
 import os
 import tomllib
 
@@ -208,3 +209,29 @@ def test_a_diffrax_adjoint_dispatched_by_the_package_and_batched_through_simulat
             adjoint=diffrax.RecursiveCheckpointAdjoint()))))(masses[k]))
         np.testing.assert_allclose(batch[k], ref, rtol=1e-8, atol=1e-12 * np.max(np.abs(ref)))
     assert not np.allclose(batch[0], batch[1], rtol=1e-3)
+
+
+def test_tune_stores_more_steps_when_a_gradient_needs_them(scenario):
+    """A ``DiscreteAdjoint`` too small for the horizon: ``tune`` stores four times as many steps and takes the step
+    again, with the result of starting with enough (another compiled program: equal to rounding). Once only, and
+    at most to the scenario's own step limit: a solve that fails for another reason (diffrax then runs out of
+    steps too) costs one more compilation, not four; beyond that the error is the user's."""
+    from formation_jax._campaigns.tuning import _more_steps
+
+    small, big = fj.DiscreteAdjoint(max_steps=40), fj.DiscreteAdjoint(max_steps=256)
+    grown, history = fj.tune(scenario, steps=1, progress=False, adjoint=small)
+    ref, ref_history = fj.tune(scenario, steps=1, progress=False, adjoint=big)
+    np.testing.assert_allclose(history, ref_history, rtol=1e-12)
+    np.testing.assert_allclose(grown.control.kp, ref.control.kp, rtol=1e-12)
+    # 4 x 10 stored steps are still too few for the horizon: one growth, then the error, naming the limit
+    with pytest.raises(eqx.EquinoxRuntimeError, match="did not finish within 40 steps"):
+        fj.tune(scenario, steps=1, progress=False, adjoint=fj.DiscreteAdjoint(max_steps=10))
+    err = eqx.EquinoxRuntimeError("DiscreteAdjoint: the differentiated solve did not finish within 16 steps ...")
+    assert _more_steps(small, scenario, err).max_steps == 160
+    assert _more_steps(None, scenario, err).max_steps == 4 * 1024  # tracking_cost's default stores 1024
+    capped = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, max_steps=50))
+    assert _more_steps(small, capped, err).max_steps == 50
+    for adj, sc, e in ((fj.DiscreteAdjoint(max_steps=50), capped, err), (small, scenario, RuntimeError("other")),
+                       (diffrax.RecursiveCheckpointAdjoint(), scenario, err)):
+        with pytest.raises(type(e)):
+            _more_steps(adj, sc, e)

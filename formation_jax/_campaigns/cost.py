@@ -20,6 +20,11 @@ from .._solve.adjoint import DiscreteAdjoint, final_state
 from .._solve.integrate import integrate
 from .._solve.ode import DEFAULT_SOLVER
 
+TRACKING_STEPS = 1024
+"""The steps the default adjoint of :func:`tracking_cost` (and so of :func:`formation_jax.tune`) stores: about 8800 s
+of the seed tuning scenario at rtol 1e-8. Its storage is written whole at every gradient; against the class default
+of 4096 it makes one gradient there about a fifth cheaper (``benchmarks/README.md``)."""
+
 
 class CostWeights(eqx.Module):
     position: jnp.ndarray
@@ -63,10 +68,12 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     Args:
         scenario: a scenario with a ``[control]`` section.
         solver: a diffrax solver; default ``diffrax.Tsit5()``.
-        adjoint: how ``jax.grad`` differentiates the solve: default :class:`formation_jax.DiscreteAdjoint`
-            (the transposed accepted steps; explicit Runge-Kutta solvers, reverse mode only), or any diffrax
-            adjoint, e.g. ``diffrax.RecursiveCheckpointAdjoint()`` (memory independent of the steps) or
-            ``diffrax.ForwardMode()`` (for ``jax.jvp`` / ``jax.jacfwd``).
+        adjoint: how ``jax.grad`` differentiates the solve: default ``formation_jax.DiscreteAdjoint(max_steps=1024)``
+            (the transposed accepted steps; explicit Runge-Kutta solvers, reverse mode only; :data:`TRACKING_STEPS`
+            steps, fewer than the class's default, since the storage costs time at every gradient and a tuning
+            horizon is short: the seed scenario's 3000 s take 349), or any diffrax adjoint, e.g.
+            ``diffrax.RecursiveCheckpointAdjoint()`` (memory independent of the steps) or ``diffrax.ForwardMode()``
+            (for ``jax.jvp`` / ``jax.jacfwd``).
         max_steps: solver step limit; default ``scenario.simulation.max_steps``.
         throw: raise if the solve fails (e.g. runs out of steps).
 
@@ -81,7 +88,7 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     y0 = (initial_state(scenario, prm), jnp.zeros_like(w.horizon_s))
     args = (prm, scenario.control, w)
     if adjoint is None:
-        adjoint = DiscreteAdjoint()
+        adjoint = DiscreteAdjoint(max_steps=TRACKING_STEPS)
     if isinstance(adjoint, DiscreteAdjoint):
         sim = scenario.simulation
         _, J = final_state(cost_vector_field, DEFAULT_SOLVER() if solver is None else solver, y0, args,

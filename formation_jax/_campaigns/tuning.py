@@ -20,7 +20,8 @@ import jax.numpy as jnp
 
 from .._programs import cached_program
 from .._scenario import Scenario, Tuning, _require_x64
-from .cost import tracking_cost, tracking_cost_program
+from .._solve.adjoint import OUT_OF_STEPS, DiscreteAdjoint
+from .cost import TRACKING_STEPS, tracking_cost, tracking_cost_program
 
 if TYPE_CHECKING:
     import optax
@@ -67,6 +68,16 @@ def _step(theta, opt_state, learning_rate, optimizer, scenario: Scenario, batch:
 _step_cached = cached_program(_step, "tune.step")
 
 
+def _more_steps(adjoint, scenario: Scenario, err: Exception) -> DiscreteAdjoint:
+    """``adjoint`` (None: :func:`tracking_cost`'s default) storing four times as many steps, at most the scenario's
+    solver limit, if ``err`` says its differentiated solve ran out of stored steps; else ``err`` again."""
+    current = DiscreteAdjoint(max_steps=TRACKING_STEPS) if adjoint is None else adjoint
+    limit = int(scenario.simulation.max_steps)
+    if not (isinstance(current, DiscreteAdjoint) and OUT_OF_STEPS in str(err) and current.max_steps < limit):
+        raise err
+    return DiscreteAdjoint(max_steps=min(4 * current.max_steps, limit))
+
+
 def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float | None = None,
          optimizer: optax.GradientTransformation | None = None,
          dispersed: Callable[[Scenario, int], Scenario] | None = None, samples: int | None = None,
@@ -83,9 +94,11 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
             nominal scenario only.
         progress: show a progress bar (tqdm).
         callback: called as ``callback(step, J)`` with the cost of the gains before each update.
-        adjoint: passed to :func:`formation_jax.tracking_cost`; default :class:`formation_jax.DiscreteAdjoint`
-            (e.g. ``DiscreteAdjoint(max_steps=...)`` for solves of more than 4096 steps, or
-            ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the steps).
+        adjoint: passed to :func:`formation_jax.tracking_cost`; default its own, ``DiscreteAdjoint(max_steps=1024)``
+            (or ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the steps). When a
+            gradient's solve needs more steps than a ``DiscreteAdjoint`` stores, ``tune`` stores four times as
+            many (at most the scenario's ``max_steps``; once per call), says so on the progress bar and takes the
+            step again: one more compilation, the same result as starting with that many.
 
     Returns:
         ``(tuned_scenario, history)``: ``history`` holds J before each of the ``steps`` updates, then J of
@@ -124,13 +137,25 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
 
         bar = tqdm(it, desc="tuning", unit="step")
         it = bar
+    grown = False
     for k in it:
-        theta, opt_state, J = step(theta, opt_state)
-        history.append(float(J))
+        try:
+            new_theta, new_opt_state, J = step(theta, opt_state)
+            J = float(J)
+        except eqx.EquinoxRuntimeError as err:
+            if grown:
+                raise
+            adjoint, grown = _more_steps(adjoint, scenario, err), True
+            if bar is not None:
+                bar.write(f"tune: the gradient's solve needs more steps; storing up to {adjoint.max_steps}")
+            new_theta, new_opt_state, J = step(theta, opt_state)
+            J = float(J)
+        theta, opt_state = new_theta, new_opt_state
+        history.append(J)
         if bar is not None:
-            bar.set_postfix(J=f"{float(J):.6g}")
+            bar.set_postfix(J=f"{J:.6g}")
         if callback is not None:
-            callback(k, float(J))
+            callback(k, J)
     tuned = with_gains(scenario, jnp.exp(theta[0]), jnp.exp(theta[1]))
     history.append(float(tracking_cost_program(tuned)))
     return tuned, history

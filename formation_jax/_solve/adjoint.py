@@ -39,6 +39,10 @@ from jax.flatten_util import ravel_pytree
 from .closest_approach import of_solution, wrap
 from .ode import DEFAULT_SOLVER, solve_ode
 
+OUT_OF_STEPS = "DiscreteAdjoint: the differentiated solve did not finish within"
+"""The start of the error a differentiated solve raises when it needs more steps than it can store (what
+:func:`formation_jax.tune` looks for to store more)."""
+
 
 class DiscreteAdjoint(diffrax.AbstractAdjoint):
     """Reverse-mode gradients of a solve by the transposed Runge-Kutta steps of its accepted steps.
@@ -54,9 +58,14 @@ class DiscreteAdjoint(diffrax.AbstractAdjoint):
 
     Args:
         max_steps: how many steps the forward pass can store (and the solve's step limit, accepted and rejected
-            steps together, while differentiated; default 4096). A differentiated solve that needs more steps
-            raises an error saying so: raise it, or pass ``diffrax.RecursiveCheckpointAdjoint()``, whose memory
-            does not grow with the steps.
+            steps together, while differentiated; default 4096). The storage is allocated, and written, whole at
+            every gradient, so it costs time in proportion: on the seed tuning scenario (349 steps at its 3000 s
+            horizon) 4096 made a gradient about a fifth slower than 1024, which is why
+            :func:`formation_jax.tracking_cost` and :func:`formation_jax.tune` store 1024 by default
+            (``benchmarks/README.md``). A differentiated solve that needs more steps raises an error saying so:
+            raise it (:func:`formation_jax.tune` does so itself, once, four times over, at most to the scenario's
+            ``max_steps``), or pass ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the
+            steps.
 
     Only explicit Runge-Kutta solvers (diffrax's ``AbstractERK``: ``Tsit5``, ``Dopri5``, ``Dopri8``, ...) and
     reverse mode.
@@ -189,9 +198,8 @@ def _dense_solve(vector_field, y0, args, t1, saveat, solver, rtol, atol, max_ste
     n = sol.stats["num_accepted_steps"]
     if throw:
         n = eqx.error_if(n, sol.result != diffrax.RESULTS.successful,
-                         f"DiscreteAdjoint: the differentiated solve did not finish within {cap} steps (or failed); "
-                         f"DiscreteAdjoint(max_steps={max_steps[1]}) stores at most that many, the solve may take "
-                         f"{max_steps[0]}: raise the smaller one")
+                         f"{OUT_OF_STEPS} {cap} steps (or failed); DiscreteAdjoint(max_steps={max_steps[1]}) stores "
+                         f"at most that many, the solve may take {max_steps[0]}: raise the smaller one")
         # with EQX_ON_ERROR=nan the check returns the integer's largest value: keep the backward loop bounded
         n = jnp.minimum(n, cap)
     return sol, unravel, n
