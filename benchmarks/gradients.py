@@ -393,8 +393,8 @@ def print_tables(res: dict) -> None:
               f"{r['max_rss_mib_after']:>8.0f} {r['trace_lower_s']:>8.1f} {r['compile_s']:>10.1f} "
               f"{'-' if diff is None else f'{diff:.1e}':>20}")
     print()
-    print("forward / gradient: steady-state medians of calls in alternating blocks; "
-          "Nx = t_grad / t_forward at the same horizon.")
+    print("forward / gradient: steady-state medians of calls in alternating blocks; Nx: the median over the rounds of "
+          "each round's t_grad / t_forward (paired), at the same horizon.")
     print("RSS MiB: the process's peak resident set after that configuration (cumulative: it only shows growth).")
     print("rel diff: max over the gains J is sensitive to of |g_i - g_default_i| / |g_default_i|, every horizon run.")
     print()
