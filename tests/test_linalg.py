@@ -1,5 +1,6 @@
-"""The small linear-algebra helpers: values equal to numpy's, and derivatives (custom JVP rules in multiply-and-sum
-form) equal to the derivatives of the plain formulas, in forward and reverse mode, broadcast shapes included."""
+"""The small linear-algebra helpers: values equal to numpy's, and derivatives equal to the derivatives of the plain
+formulas, in forward and reverse mode, broadcast shapes included: in the component form everything sees, and with the
+multiply-and-sum tangent rules that reverse_mode_tangents() switches on for the package's own backward pass."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from formation_jax._math.linalg import cross, matvec
+from formation_jax._math.linalg import cross, matvec, reverse_mode_tangents
 
 RNG = np.random.default_rng(7)
 
@@ -19,8 +20,29 @@ def _plain_matvec(A, x):
 SHAPES = [((3,), (3,)), ((4, 3), (4, 3)), ((3,), (5, 3)), ((2, 1, 3), (4, 3))]
 
 
+@pytest.fixture(params=["component", "reverse"])
+def mode(request):
+    """Each test twice: as traced outside and inside reverse_mode_tangents() (the rules are chosen when traced)."""
+    if request.param == "reverse":
+        with reverse_mode_tangents():
+            assert "pad" not in str(jax.make_jaxpr(jax.grad(lambda a: jnp.sum(cross(a, a[::-1]))))(jnp.ones(3)))
+            yield request.param
+    else:
+        yield request.param
+
+
+def test_the_switch_chooses_the_rules_when_traced():
+    a, b = RNG.normal(size=3), RNG.normal(size=3)
+    plain = str(jax.make_jaxpr(jax.grad(lambda a: jnp.sum(cross(a, b))))(a))
+    with reverse_mode_tangents():
+        reverse = str(jax.make_jaxpr(jax.grad(lambda a: jnp.sum(cross(a, b))))(a))
+    # the component form's transpose pads each slice of the tangent; the reverse rules' does not
+    assert "pad" in plain and "pad" not in reverse
+    assert str(jax.make_jaxpr(jax.grad(lambda a: jnp.sum(cross(a, b))))(a)) == plain  # the switch is off again
+
+
 @pytest.mark.parametrize("sa,sb", SHAPES)
-def test_cross_value_and_derivatives(sa, sb):
+def test_cross_value_and_derivatives(sa, sb, mode):
     a, b = RNG.normal(size=sa), RNG.normal(size=sb)
     np.testing.assert_array_equal(cross(a, b), jnp.cross(a, b))
     np.testing.assert_allclose(cross(a, b), np.cross(a, b), rtol=1e-14, atol=1e-14)
@@ -42,7 +64,7 @@ def test_cross_value_and_derivatives(sa, sb):
 
 
 @pytest.mark.parametrize("sA,sx", [((3, 3), (3,)), ((5, 3, 3), (5, 3)), ((3, 3), (4, 3)), ((6, 3, 3), (3,))])
-def test_matvec_value_and_derivatives(sA, sx):
+def test_matvec_value_and_derivatives(sA, sx, mode):
     A, x = RNG.normal(size=sA), RNG.normal(size=sx)
     np.testing.assert_allclose(matvec(A, x), np.einsum("...ij,...j->...i", A, x), rtol=1e-14, atol=1e-14)
     dA, dx = RNG.normal(size=sA), RNG.normal(size=sx)
@@ -59,9 +81,15 @@ def test_matvec_value_and_derivatives(sA, sx):
     check_grads(matvec, (A, x), order=2 if sx == (3,) and sA == (3, 3) else 1, modes=("fwd", "rev"))
 
 
-def test_derivatives_under_jit_and_vmap():
+def test_derivatives_under_jit_and_vmap(mode):
     a, b, ct = (RNG.normal(size=(8, 3)) for _ in range(3))
     f = jax.jit(jax.vmap(lambda a, b, ct: jax.vjp(cross, a, b)[1](ct)))
     ref = jax.vmap(lambda a, b, ct: jax.vjp(jnp.cross, a, b)[1](ct))(a, b, ct)
     for g, r in zip(f(a, b, ct), ref, strict=True):
         np.testing.assert_allclose(g, r, rtol=1e-13, atol=1e-14)
+
+
+def test_mode_fixture_reaches_the_test(mode):
+    a = jnp.ones(3)
+    jaxpr = str(jax.make_jaxpr(jax.grad(lambda a: jnp.sum(cross(a, a[::-1]))))(a))
+    assert ("pad" in jaxpr) == (mode == "component")

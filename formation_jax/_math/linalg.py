@@ -1,5 +1,7 @@
 """Small linear-algebra helpers shared by the physics modules."""
 
+import contextlib
+import contextvars
 from functools import partial
 
 import jax
@@ -25,26 +27,56 @@ def skew(a: Vec3) -> Mat3:
 
 def _matvec_sum(A: Mat3, x: Vec3) -> Vec3:
     """$A x$ as one multiply and one sum over the last axis: the form whose transpose is a broadcast and a
-    multiply (the tangent rules below use it, so reverse mode never transposes component slices)."""
+    multiply (the reverse-mode tangent rules below use it, so a VJP never transposes component slices)."""
     return jnp.sum(A * x[..., None, :], axis=-1)
 
 
-@jax.custom_jvp
+def _matvec_elementwise(A: Mat3, x: Vec3) -> Vec3:
+    return A[..., :, 0] * x[..., None, 0] + A[..., :, 1] * x[..., None, 1] + A[..., :, 2] * x[..., None, 2]
+
+
+_REVERSE_TANGENTS = contextvars.ContextVar("formation_jax_reverse_tangents", default=False)
+
+
+@contextlib.contextmanager
+def reverse_mode_tangents():
+    """While a function is *traced* inside this block, :func:`cross` and :func:`matvec` carry tangent rules written
+    for reverse mode (module docstring of the rules: :func:`cross`); the values are the same.
+
+    Why a switch, and at trace time: the component form of a cross product is the fast one to push tangents
+    through (forward mode: ``diffrax.ForwardMode``, :func:`formation_jax.state_transition_matrix`), and the slow
+    one to transpose, since reverse mode turns each component slice of a tangent into a zero-padded copy; the
+    multiply-and-sum form is the other way round (on the seed tuning vector field: a VJP about a third cheaper,
+    a JVP about a quarter dearer, ``benchmarks/README.md``). The package's own backward pass
+    (:class:`formation_jax.DiscreteAdjoint`) traces its vector-field VJPs here; everything else sees the component
+    form. Either rule gives the same derivative to rounding."""
+    token = _REVERSE_TANGENTS.set(True)
+    try:
+        yield
+    finally:
+        _REVERSE_TANGENTS.reset(token)
+
+
 def matvec(A: Mat3, x: Vec3) -> Vec3:
     r"""$A x$ for 3 x 3 matrices, written as elementwise multiply-adds (batched over leading axes).
 
     The same number as ``A @ x`` up to rounding; XLA fuses it with its neighbours instead of emitting a dot
     kernel per product, which matters for the many tiny products of the vector fields (and more so for their
-    tangents in forward mode). Its tangent $dA\,x + A\,dx$ is taken in multiply-and-sum form (see
-    :func:`cross`: the transposed component slices of this form are what made reverse mode slow)."""
-    return A[..., :, 0] * x[..., None, 0] + A[..., :, 1] * x[..., None, 1] + A[..., :, 2] * x[..., None, 2]
+    tangents in forward mode). Traced under :func:`reverse_mode_tangents`, its tangent $dA\,x + A\,dx$ is taken
+    in multiply-and-sum form."""
+    return _matvec_reverse(A, x) if _REVERSE_TANGENTS.get() else _matvec_elementwise(A, x)
 
 
-@partial(matvec.defjvp, symbolic_zeros=True)
+@jax.custom_jvp
+def _matvec_reverse(A: Mat3, x: Vec3) -> Vec3:
+    return _matvec_elementwise(A, x)
+
+
+@partial(_matvec_reverse.defjvp, symbolic_zeros=True)
 def _matvec_jvp(primals, tangents):
     A, x = primals
     dA, dx = tangents
-    out = matvec(A, x)
+    out = _matvec_elementwise(A, x)
     terms = []
     if not isinstance(dA, SymbolicZero):
         terms.append(_matvec_sum(dA, x))
@@ -53,24 +85,27 @@ def _matvec_jvp(primals, tangents):
     return out, _sum_terms(terms, out)
 
 
-@jax.custom_jvp
 def cross(a: Vec3, b: Vec3) -> Vec3:
-    r"""$a \times b$ over the last axis (``jnp.cross``, broadcast over leading axes), with its tangent
-    $da \times b + a \times db = S(a)\,db - S(b)\,da$ in multiply-and-sum form.
+    r"""$a \times b$ over the last axis (``jnp.cross``, broadcast over leading axes).
 
-    Why: reverse mode transposes the tangent. ``jnp.cross`` takes the tangent apart into its three components,
-    and the transpose of each component slice is a zero-padded copy added to the others. The products with the
-    skew matrices of the primal vectors transpose to a broadcast and a multiply instead: one vector-field VJP of
-    the seed tuning scenario costs about a third less, a gradient of its tracking cost about a tenth
-    (``benchmarks/README.md``). The value is ``jnp.cross``'s, unchanged."""
+    Traced under :func:`reverse_mode_tangents`, its tangent $da \times b + a \times db = S(a)\,db - S(b)\,da$ is
+    taken in multiply-and-sum form with the skew matrices of the primal vectors: reverse mode transposes that into
+    a broadcast and a multiply, where ``jnp.cross``'s component slices of the tangent would each become a
+    zero-padded copy added to the others (204 ``pad`` operations in one VJP of the seed tuning vector field,
+    54 with these rules). The value is ``jnp.cross``'s either way."""
+    return _cross_reverse(a, b) if _REVERSE_TANGENTS.get() else jnp.cross(a, b)
+
+
+@jax.custom_jvp
+def _cross_reverse(a: Vec3, b: Vec3) -> Vec3:
     return jnp.cross(a, b)
 
 
-@partial(cross.defjvp, symbolic_zeros=True)
+@partial(_cross_reverse.defjvp, symbolic_zeros=True)
 def _cross_jvp(primals, tangents):
     a, b = primals
     da, db = tangents
-    out = cross(a, b)
+    out = jnp.cross(a, b)
     terms = []
     if not isinstance(db, SymbolicZero):  # a x db = S(a) db
         terms.append(_matvec_sum(skew(a), db))

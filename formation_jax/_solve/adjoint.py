@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from .._math.linalg import reverse_mode_tangents
 from .closest_approach import of_solution, wrap
 from .ode import DEFAULT_SOLVER, solve_ode
 
@@ -167,13 +168,14 @@ def _step_transpose(f, tab, t, z, h, dz, theta, zbar, thbar, with_h: bool, dzbar
         kbar = h * jax.lax.switch(i, stage_cotangent, U)
         if dzbar is not None:
             kbar = kbar + h * dzbar[i]
-        if with_h:
-            _, pull = jax.vjp(lambda Zi, th, ti: f(ti, Zi, th), Zi, theta, t + c[i] * h)
-            ub, th_i, t_i = pull(kbar)
-            hbar = hbar + jnp.vdot(Zi - z, ub) / h + c[i] * t_i
-        else:
-            _, pull = jax.vjp(lambda Zi, th: f(t + c[i] * h, Zi, th), Zi, theta)
-            ub, th_i = pull(kbar)
+        with reverse_mode_tangents():  # the vector field's VJP, traced with the rules written for reverse mode
+            if with_h:
+                _, pull = jax.vjp(lambda Zi, th, ti: f(ti, Zi, th), Zi, theta, t + c[i] * h)
+                ub, th_i, t_i = pull(kbar)
+                hbar = hbar + jnp.vdot(Zi - z, ub) / h + c[i] * t_i
+            else:
+                _, pull = jax.vjp(lambda Zi, th: f(t + c[i] * h, Zi, th), Zi, theta)
+                ub, th_i = pull(kbar)
         return U.at[i].set(ub), zb + ub, jax.tree.map(jnp.add, thb, th_i), hbar
 
     U0 = jnp.zeros((s, z.shape[0]), z.dtype)
