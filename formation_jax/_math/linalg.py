@@ -41,7 +41,7 @@ _REVERSE_TANGENTS = contextvars.ContextVar("formation_jax_reverse_tangents", def
 @contextlib.contextmanager
 def reverse_mode_tangents():
     """While a function is *traced* inside this block, :func:`cross` and :func:`matvec` carry tangent rules written
-    for reverse mode (module docstring of the rules: :func:`cross`); the values are the same.
+    for reverse mode (see :func:`cross`); the values are the same.
 
     Why a switch, and at trace time: the component form of a cross product is the fast one to push tangents
     through (forward mode: ``diffrax.ForwardMode``, :func:`formation_jax.state_transition_matrix`), and the slow
