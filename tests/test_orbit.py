@@ -95,27 +95,31 @@ def test_anomalies_keep_counting_revolutions():
     np.testing.assert_allclose(d, 0.0, atol=1e-12)
 
 
-def test_sincos_and_keplerian_rates_match_the_separate_formulas():
-    """``keplerian_rates`` (one sine-cosine pair) equals the four single-rate functions, with the same derivatives,
-    and ``eci_z_in_lvlh`` with the shared pair equals the direct $\\sin(\\omega + \\nu)$, $\\cos(\\omega + \\nu)$."""
+def test_sincos_and_keplerian_rates_match_the_closed_forms():
+    """``keplerian_rates`` (one sine-cosine pair, the single-rate functions pick from it) against the closed forms in
+    numpy, with derivatives against central differences; ``sincos``'s tangent rule; ``eci_z_in_lvlh`` by angle
+    addition against the direct $\\sin(\\omega + \\nu)$, $\\cos(\\omega + \\nu)$."""
     from formation_jax._orbit import kepler as K
 
     p, e, mu = 7.2e6, 0.2, K.MU_EARTH
-    for nu in (0.0, 0.7, 2.9, -1.3):
-        got = K.keplerian_rates(p, e, nu, mu)[:4]
-        ref = (K.orbit_radius(p, e, nu), K.radius_rate(p, e, nu, mu), K.true_anomaly_rate(p, e, nu, mu),
-               K.true_anomaly_accel(p, e, nu, mu))
-        np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-20)
-        d_got = jax.jacfwd(lambda x: jnp.stack(K.keplerian_rates(p, e, x, mu)[:4]))(nu)
-        def separate(x):
-            return jnp.stack([K.orbit_radius(p, e, x), K.radius_rate(p, e, x, mu), K.true_anomaly_rate(p, e, x, mu),
-                              K.true_anomaly_accel(p, e, x, mu)])
 
-        d_ref = jax.jacfwd(separate)(nu)
-        np.testing.assert_allclose(d_got, d_ref, rtol=1e-13, atol=1e-20)
+    def closed(nu):
+        g = 1.0 + e * np.cos(nu)
+        return np.array([p / g, np.sqrt(mu / p) * e * np.sin(nu), np.sqrt(mu / p**3) * g**2,
+                         -2.0 * (mu / p**3) * e * np.sin(nu) * g**3])
+
+    for nu in (0.0, 0.7, 2.9, -1.3, 40.0):
+        got = np.array(K.keplerian_rates(p, e, nu, mu)[:4])
+        np.testing.assert_allclose(got, closed(nu), rtol=1e-14, atol=1e-30)
+        singles = [K.orbit_radius(p, e, nu), K.radius_rate(p, e, nu, mu), K.true_anomaly_rate(p, e, nu, mu),
+                   K.true_anomaly_accel(p, e, nu, mu)]
+        np.testing.assert_array_equal(np.array(singles), got)
+        d_got = jax.jacfwd(lambda x: jnp.stack(K.keplerian_rates(p, e, x, mu)[:4]))(nu)
+        h = 1e-6
+        np.testing.assert_allclose(d_got, (closed(nu + h) - closed(nu - h)) / (2 * h), rtol=1e-7, atol=1e-30)
         g = jax.grad(lambda x: K.sincos(x)[0] * 3.0 + K.sincos(x)[1] ** 2)(nu)
         np.testing.assert_allclose(g, 3.0 * np.cos(nu) - 2.0 * np.cos(nu) * np.sin(nu), rtol=1e-14, atol=1e-15)
         inc, argp = 0.9, 1.7
         u = argp + nu
         np.testing.assert_allclose(K.eci_z_in_lvlh(inc, argp, nu),
-                                   [np.sin(inc) * np.sin(u), np.sin(inc) * np.cos(u), np.cos(inc)], rtol=0, atol=1e-15)
+                                   [np.sin(inc) * np.sin(u), np.sin(inc) * np.cos(u), np.cos(inc)], rtol=0, atol=1e-14)

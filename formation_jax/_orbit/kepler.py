@@ -98,23 +98,24 @@ def true_anomaly_at(t: ScalarLike, a: ScalarLike, e: ScalarLike, nu0: ScalarLike
 
 
 def orbit_radius(p: ScalarLike, e: ScalarLike, nu: ScalarLike) -> Scalar:
-    """$r_l = p/(1 + e\\cos\\nu)$."""
-    return p / (1.0 + e * jnp.cos(nu))
+    """$r_l = p/(1 + e\\cos\\nu)$ (:func:`keplerian_rates`)."""
+    return keplerian_rates(p, e, nu)[0]
 
 
 def radius_rate(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float = MU_EARTH) -> Scalar:
-    """$\\dot r_l = \\sqrt{\\mu/p}\\, e \\sin\\nu$."""
-    return jnp.sqrt(mu / p) * e * jnp.sin(nu)
+    """$\\dot r_l = \\sqrt{\\mu/p}\\, e \\sin\\nu$ (:func:`keplerian_rates`)."""
+    return keplerian_rates(p, e, nu, mu)[1]
 
 
 def true_anomaly_rate(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float = MU_EARTH) -> Scalar:
-    """$\\dot\\nu = \\sqrt{\\mu p}/r_l^2 = \\sqrt{\\mu/p^3}(1 + e\\cos\\nu)^2$."""
-    return jnp.sqrt(mu / p**3) * (1.0 + e * jnp.cos(nu)) ** 2
+    """$\\dot\\nu = \\sqrt{\\mu p}/r_l^2 = \\sqrt{\\mu/p^3}(1 + e\\cos\\nu)^2$ (:func:`keplerian_rates`)."""
+    return keplerian_rates(p, e, nu, mu)[2]
 
 
 def true_anomaly_accel(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float = MU_EARTH) -> Scalar:
-    """$\\ddot\\nu = -2\\dot r_l\\dot\\nu/r_l = -2 (\\mu/p^3)\\, e\\sin\\nu\\,(1 + e\\cos\\nu)^3$."""
-    return -2.0 * (mu / p**3) * e * jnp.sin(nu) * (1.0 + e * jnp.cos(nu)) ** 3
+    """$\\ddot\\nu = -2\\dot r_l\\dot\\nu/r_l = -2 (\\mu/p^3)\\, e\\sin\\nu\\,(1 + e\\cos\\nu)^3$
+    (:func:`keplerian_rates`)."""
+    return keplerian_rates(p, e, nu, mu)[3]
 
 
 @jax.custom_jvp
@@ -137,9 +138,11 @@ def _sincos_jvp(primals, tangents):
 
 
 def keplerian_rates(p: ScalarLike, e: ScalarLike, nu: ScalarLike, mu: float = MU_EARTH):
-    """$(r_l, \\dot r_l, \\dot\\nu, \\ddot\\nu)$ of :func:`orbit_radius`, :func:`radius_rate`, :func:`true_anomaly_rate`
-    and :func:`true_anomaly_accel` together, from one sine-cosine pair of $\\nu$; also the pair $(\\sin\\nu, \\cos\\nu)$
-    for :func:`eci_z_in_lvlh`."""
+    """The one home of the Keplerian leader's radius and rates: $r_l = p/(1 + e\\cos\\nu)$,
+    $\\dot r_l = \\sqrt{\\mu/p}\\, e\\sin\\nu$, $\\dot\\nu = \\sqrt{\\mu/p^3}(1 + e\\cos\\nu)^2$ and
+    $\\ddot\\nu = -2(\\mu/p^3)\\, e\\sin\\nu\\,(1 + e\\cos\\nu)^3$ together, from one sine-cosine pair of $\\nu$
+    (:func:`orbit_radius` and the others pick one each); also the pair $(\\sin\\nu, \\cos\\nu)$ for
+    :func:`eci_z_in_lvlh`."""
     sn, cn = sincos(nu)
     g = 1.0 + e * cn
     mp3 = mu / p**3
