@@ -26,6 +26,12 @@ of the seed tuning scenario at rtol 1e-8. Its storage is written whole at every 
 of 4096 it makes one gradient there about a fifth cheaper (``benchmarks/README.md``)."""
 
 
+def default_adjoint() -> DiscreteAdjoint:
+    """The adjoint :func:`tracking_cost` differentiates with when given none: ``DiscreteAdjoint(max_steps=``
+    :data:`TRACKING_STEPS` ``)`` (also what :func:`formation_jax.tune` grows from)."""
+    return DiscreteAdjoint(max_steps=TRACKING_STEPS)
+
+
 class CostWeights(eqx.Module):
     position: jnp.ndarray
     attitude: jnp.ndarray
@@ -88,7 +94,7 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     y0 = (initial_state(scenario, prm), jnp.zeros_like(w.horizon_s))
     args = (prm, scenario.control, w)
     if adjoint is None:
-        adjoint = DiscreteAdjoint(max_steps=TRACKING_STEPS)
+        adjoint = default_adjoint()
     if isinstance(adjoint, DiscreteAdjoint):
         sim = scenario.simulation
         _, J = final_state(cost_vector_field, DEFAULT_SOLVER() if solver is None else solver, y0, args,

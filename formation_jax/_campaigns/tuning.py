@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from .._programs import cached_program
 from .._scenario import Scenario, Tuning, _require_x64
 from .._solve.adjoint import OUT_OF_STEPS, DiscreteAdjoint
-from .cost import TRACKING_STEPS, tracking_cost, tracking_cost_program
+from .cost import default_adjoint, tracking_cost, tracking_cost_program
 
 if TYPE_CHECKING:
     import optax
@@ -71,7 +71,7 @@ _step_cached = cached_program(_step, "tune.step")
 def _more_steps(adjoint, scenario: Scenario, err: Exception) -> DiscreteAdjoint:
     """``adjoint`` (None: :func:`tracking_cost`'s default) storing four times as many steps, at most the scenario's
     solver limit, if ``err`` says its differentiated solve ran out of stored steps; else ``err`` again."""
-    current = DiscreteAdjoint(max_steps=TRACKING_STEPS) if adjoint is None else adjoint
+    current = default_adjoint() if adjoint is None else adjoint
     limit = int(scenario.simulation.max_steps)
     if not (isinstance(current, DiscreteAdjoint) and OUT_OF_STEPS in str(err) and current.max_steps < limit):
         raise err
