@@ -59,6 +59,40 @@ def test_children_are_forked_from_one_import(tmp_path):
     assert all(open(a, "rb").read() == open(b, "rb").read() for a, b in zip(here, there, strict=True))
 
 
+@pytest.mark.parametrize(("cores", "figures", "children"), [(1, 3, 1), (2, 3, 3), (2, 2, 2), (16, 5, 3)])
+def test_a_command_starts_one_child_per_figure_on_more_than_one_core(tmp_path, cores, figures, children):
+    from types import SimpleNamespace
+
+    from formation_jax.plots._process import start_for_command
+
+    args = SimpleNamespace(cache_dir=None)
+    proc = start_for_command(args, cores, figures)
+    try:
+        assert args.figure_process is proc and len(proc._children) == children
+        _wait_ready(proc)
+        assert len({c.pid for c in proc._children} - {None}) == children
+        drawn = _figures(tmp_path, "many") * 2  # more figures than children: they go round
+        drawn = [(k, kw, path.replace(".png", f"{i}.png")) for i, (k, kw, path) in enumerate(drawn)]
+        there = proc.write(drawn)
+    finally:
+        proc.close()
+    here = write_figures(_figures(tmp_path, "here"))
+    assert [open(p, "rb").read() for p in there] == [open(p, "rb").read() for p in here] * 2
+
+
+def test_a_laid_out_figure_is_drawn_once_by_savefig(tmp_path):
+    """``tight_layout`` leaves no layout engine behind, so ``savefig`` does not draw the figure a second time."""
+    from formation_jax.plots import _draw
+
+    (kind, kwargs, _), _ = _figures(tmp_path, "x")
+    fig = _draw.BUILDERS[kind](**kwargs)
+    assert fig.get_layout_engine() is None
+    draws = []
+    fig.canvas.mpl_connect("draw_event", draws.append)
+    _draw.png_bytes(fig)
+    assert len(draws) == 1
+
+
 @pytest.mark.parametrize("children", [1, 2])
 def test_a_dead_child_is_replaced_by_this_process(tmp_path, children):
     proc = FigureProcess.start(children=children)

@@ -90,7 +90,7 @@ def _simulate(args) -> int:
     if not args.no_plots:  # the figure processes import matplotlib while this one solves
         from ..plots._process import start_for_command
 
-        start_for_command(args, _cli_montecarlo.usable_cores())
+        start_for_command(args, _cli_montecarlo.usable_cores(), figures=3)  # translation, rotation, ROE
     progress = None
     if args.progress and not args.no_progress:  # simulated seconds and orbits
         import math

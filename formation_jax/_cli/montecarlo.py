@@ -139,7 +139,7 @@ def run(args) -> int:
         from ..plots._process import start_for_command
         from ..plots.montecarlo import montecarlo_figures
 
-        figure_process = start_for_command(args, usable_cores())
+        figure_process = start_for_command(args, usable_cores(), figures=2)  # scatter, envelopes
 
         def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
             scatter = montecarlo_figures(samples, args.plots, kinds=("scatter",))

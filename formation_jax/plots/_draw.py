@@ -31,6 +31,14 @@ def _pyplot():
     return plt
 
 
+def _tight(fig) -> None:
+    """Lay ``fig`` out once (``tight_layout``) and leave it without a layout engine: ``tight_layout`` leaves a
+    placeholder engine behind, for which ``savefig`` draws the whole figure once more before drawing it to the file
+    (a fifth of a figure's time), to the same pixels."""
+    fig.tight_layout()
+    fig.set_layout_engine(None)
+
+
 def time_axis(t):
     """Seconds, minutes or hours, whichever reads best for the span of ``t``: (values, axis label)."""
     t = np.asarray(t)
@@ -80,7 +88,7 @@ def translation(t, p, v, title=None, target_position=None, fig=None):
     if n > 1:
         axes[0, 0].legend(fontsize="small")
     fig.suptitle(title or "Relative translation of the follower(s) in the leader's LVLH frame")
-    fig.tight_layout()
+    _tight(fig)
     return fig
 
 
@@ -115,7 +123,7 @@ def rotation(t, q, euler_deg, w, title=None, target_attitude=None, fig=None):
         ax.legend(fontsize="small", ncol=4)
     axes[0].set_title("relative attitude (follower body relative to leader body) and angular velocity")
     fig.suptitle(title or "Relative rotation of the follower(s)")
-    fig.tight_layout()
+    _tight(fig)
     return fig
 
 
@@ -157,7 +165,7 @@ def roe(t, d, margin, title=None):
     ax_m.grid(True, alpha=0.3)
     ax_e.legend(fontsize="small")
     fig.suptitle(title or "Relative orbital elements of the follower(s)")
-    fig.tight_layout()
+    _tight(fig)
     return fig
 
 
@@ -180,7 +188,7 @@ def envelopes(t, p5, p50, p95, mean, solved, title=None):
     axes[-1, 0].set_xlabel(tlabel)
     fig.suptitle(title or f"Dispersion of the relative position about the nominal trajectory ({solved} solved "
                           "samples)")
-    fig.tight_layout()
+    _tight(fig)
     return fig
 
 
@@ -205,7 +213,7 @@ def scatter(dp, p_nominal, t_final, title=None):
     nominal = "; ".join(f"[{', '.join(f'{x:.6g}' for x in p_nominal[j])}] m" for j in range(n))
     fig.suptitle(title or f"Final relative position in LVLH at t = {float(t_final):g} s about the nominal "
                           f"{nominal} ({dp.shape[0]} solved samples)")
-    fig.tight_layout()
+    _tight(fig)
     return fig
 
 

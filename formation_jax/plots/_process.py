@@ -3,12 +3,15 @@
 Importing matplotlib and drawing three figures takes about as long as the rest of a warm ``formation-jax simulate``
 (``benchmarks/commands.py``), and one Python process cannot draw on two cores (matplotlib holds the GIL). So the
 commands start :mod:`formation_jax.plots._draw` as a script in child processes as soon as their input is checked
-(one per usable core, two at most): they import matplotlib on the other cores while the command solves, then
-draw the figures they are sent, in parallel, while the command writes its other files. The PNG bytes come back and
+(one per figure, three at most, where more than one core is usable): they import matplotlib on the other cores
+while the command solves, then draw the figures they are sent, in parallel, while the command writes its other
+files. The PNG bytes come back and
 the command writes them (atomically, like every file of the package). Where the system can fork a process safely
 (Linux and the other POSIX systems but macOS), only the first child imports matplotlib and then forks the others,
 so one import serves them all: on two cores the command computes while they import, and a second import is
-CPU time taken from it.
+CPU time taken from it. One child per figure even on two cores: once the figures are sent the command only waits,
+and three figures drawn at once by three children end after 1.5 figures' time, where two children (one drawing
+two) end after 2.
 
 Where Python is told not to write bytecode (``PYTHONDONTWRITEBYTECODE``, so matplotlib is compiled from source at
 every import) and the command has its cache directory, the children keep their bytecode in ``pycache/`` there
@@ -35,8 +38,8 @@ __all__ = ["FigureProcess", "of_command", "start_for_command"]
 
 TIMEOUT_S = 120.0
 """The longest wait for one figure before the command draws it itself."""
-CHILDREN = 2
-"""At most this many children (and no more than the usable cores)."""
+CHILDREN = 3
+"""At most this many children (one per figure of a command; one only where a single core is usable)."""
 
 
 class _Channel:
@@ -219,11 +222,12 @@ class FigureProcess:
             child.close()
 
 
-def start_for_command(args, cores: int) -> FigureProcess:
-    """Start a command's figure processes once its input is checked, one per usable core (``cores``) and
-    :data:`CHILDREN` at most (``args.cache_dir``: its cache directory), kept as ``args.figure_process`` for
-    :func:`of_command`; the command closes them when it ends."""
-    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None), min(CHILDREN, cores))
+def start_for_command(args, cores: int, figures: int) -> FigureProcess:
+    """Start a command's figure processes once its input is checked: one per figure it will draw (``figures``),
+    :data:`CHILDREN` at most, and one only where a single core is usable (``cores``; ``args.cache_dir``: its cache
+    directory), kept as ``args.figure_process`` for :func:`of_command`; the command closes them when it ends."""
+    children = 1 if cores <= 1 else min(CHILDREN, figures)
+    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None), children)
     return args.figure_process
 
 
