@@ -10,6 +10,10 @@ XLA compiles diffrax's small while loops into single kernels, several times fast
 (``FORMATION_JAX_KEEP_XLA_FLAGS=1`` opts out).
 """
 
+from ._cli import early as _early
+
+_early.start()  # the formation-jax command's figure processes, importing matplotlib beside JAX's import
+
 from . import _xla_flags
 
 _xla_flags.apply()

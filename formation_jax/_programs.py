@@ -4,7 +4,10 @@ The persistent compilation cache (:mod:`formation_jax._cache`) takes the compila
 tracing: JAX traces every jitted function again in every process, and for the package's solves tracing costs as
 much as compiling (``benchmarks/compile_time.py``: 1 to 2.5 s for ``simulate``). This module keeps the traced
 program too, as a serialized :class:`jax.export.Exported` (StableHLO), so a later process with the same program
-deserializes it in milliseconds and hands it to XLA, whose executable then comes from the compilation cache.
+deserializes it in milliseconds. Its executable is kept beside it (:func:`_keep_executable`, for this processor),
+so a later process loads it whole: no lowering of the program, no compilation-cache lookup, and no LAPACK set-up
+(an import of ``scipy.linalg``) for a program without LAPACK calls. Where an executable cannot be kept or read, the
+program is lowered and its executable comes from the compilation cache.
 
 A program is keyed by everything that determines it: the function, the tree structure of its arguments and every
 non-array value in them (what ``equinox.filter_jit`` treats as static), the shape and dtype of every array, the
@@ -31,7 +34,7 @@ from typing import Any
 
 __all__ = ["cached_program", "enable_program_cache", "program_cache_directory"]
 
-_state: dict[str, Any] = {"dir": None, "source": None, "diffrax": None}
+_state: dict[str, Any] = {"dir": None, "source": None, "diffrax": None, "machine": None}
 _FORMAT = 1  # bump when the entry layout changes
 
 
@@ -98,9 +101,10 @@ def _environment() -> tuple:
 
 
 class _Entry:
-    """One traced program in this process: the jitted call of the deserialized program and the output tree."""
+    """One traced program in this process: the jitted call of the deserialized program, the output tree and, once
+    made or read back, its executable (:meth:`executable`)."""
 
-    def __init__(self, exported, out_tree):
+    def __init__(self, exported, out_tree, key: str, lapack: bool):
         import jax
         import numpy as np
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -108,19 +112,31 @@ class _Entry:
         # the inputs replicated on the program's devices (a shard_map program has several), stated explicitly:
         # otherwise a first call with fresh arrays and a second with the outputs of the first (committed to their
         # device) would be lowered and compiled twice
-        mesh = Mesh(np.asarray(jax.devices()[:exported.nr_devices]), ("devices",))
+        self.devices = jax.devices()[:exported.nr_devices]
+        mesh = Mesh(np.asarray(self.devices), ("devices",))
         self.sharding = NamedSharding(mesh, PartitionSpec())
         self.call = jax.jit(exported.call, in_shardings=self.sharding)
+        self.args = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.in_avals]
         self.out_tree = out_tree
-        self.compiled = None  # the executable precompile made: a first call through ``call`` would load it again
+        self.key, self.lapack = key, lapack
+        self.compiled = None
+
+    def executable(self):
+        """The program's executable: read back whole from the cache where it is kept there (:func:`_read_executable`:
+        no lowering, no compilation-cache lookup), else lowered and compiled (the executable then comes from JAX's
+        compilation cache where it is there) and kept."""
+        if self.compiled is None:
+            compiled = _read_executable(self)
+            if compiled is None:
+                compiled = self.call.lower(*self.args).compile()
+                _keep_executable(self, compiled)
+            self.compiled = compiled
+        return self.compiled
 
     def run(self, dynamic):
         import jax
 
-        compiled = self.compiled
-        if compiled is None:
-            return self.call(*dynamic)
-        return compiled(*jax.device_put(dynamic, self.sharding))  # an executable does not place its inputs itself
+        return self.executable()(*jax.device_put(dynamic, self.sharding))  # an executable does not place its inputs
 
 
 def _skeleton(tree):
@@ -140,10 +156,10 @@ def cached_program(fn: Callable, name: str) -> Callable:
 
     The wrapper's ``precompile(*args, traced=None)`` (arrays or ``jax.ShapeDtypeStruct`` in place of them) traces
     or reads the program and compiles it ahead of its first call, for instance in a background thread while another
-    program runs: the executable goes to the compilation cache, where the first call finds it. Returns whether it
-    did. ``traced`` (a ``threading.Event``) is set once the program is traced (or it gave up): tracing holds the GIL,
-    XLA's compilation does not, so a caller that waits for it before tracing another program has both compiling
-    on two cores rather than both tracing on one."""
+    program runs: the first call finds the executable made or read back. Returns whether it did. ``traced`` (a
+    ``threading.Event``) is set once the program is traced (or it gave up): tracing holds the GIL, XLA's
+    compilation does not, so a caller that waits for it before tracing another program has both compiling on two
+    cores rather than both tracing on one."""
     memory: dict[str, _Entry] = {}
 
     def lookup(args):
@@ -186,7 +202,6 @@ def cached_program(fn: Callable, name: str) -> Callable:
         try:
             if _state["dir"] is None:
                 return False
-            import jax
 
             try:
                 found = lookup(args)
@@ -194,8 +209,8 @@ def cached_program(fn: Callable, name: str) -> Callable:
                     return False
                 if traced is not None:
                     traced.set()
-                entry, dynamic = found
-                entry.compiled = entry.call.lower(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in dynamic]).compile()
+                entry, _ = found
+                entry.executable()
             except Exception:  # only an accelerator: the first call compiles as it would have
                 return False
             return True
@@ -226,7 +241,7 @@ def _load(key: str) -> _Entry | None:
         warnings.warn(f"formation-jax: traced program {path} cannot be read ({type(err).__name__}: {err}); "
                       "tracing it again", RuntimeWarning, stacklevel=3)
         return None
-    return _Entry(exported, jax.tree.structure(skeleton))
+    return _Entry(exported, jax.tree.structure(skeleton), key, _uses_lapack(blob))
 
 
 def _export(key: str, fn, leaves, treedef, where, dynamic) -> _Entry | None:
@@ -255,4 +270,89 @@ def _export(key: str, fn, leaves, treedef, where, dynamic) -> _Entry | None:
             pickle.dump((blob, box["skeleton"]), fh, protocol=pickle.HIGHEST_PROTOCOL)
     except OSError as err:
         warnings.warn(f"formation-jax: traced program not kept ({err})", RuntimeWarning, stacklevel=3)
-    return _Entry(exported, box["tree"])
+    return _Entry(exported, box["tree"], key, _uses_lapack(blob))
+
+
+def _uses_lapack(blob: bytes) -> bool:
+    """Whether the serialized program calls JAX's CPU LAPACK kernels (their custom-call targets are named in it)."""
+    return b"lapack_" in blob
+
+
+def _machine() -> str:
+    """What an executable is compiled for besides the program (already in its key): the processor, whose
+    instruction set XLA compiles for (model name and feature flags on Linux)."""
+    if _state["machine"] is None:
+        import platform
+
+        text = platform.machine() + platform.processor()
+        try:
+            with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+                seen = set()
+                for line in fh:
+                    name = line.split(":", 1)[0].strip()
+                    if name in ("model name", "flags", "Features", "CPU part") and name not in seen:
+                        seen.add(name)
+                        text += line
+        except OSError:
+            pass
+        _state["machine"] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return _state["machine"]
+
+
+def _executable_path(entry: _Entry) -> str:
+    return os.path.join(_state["dir"], f"{entry.key}.{_machine()}.xla")
+
+
+_EXECUTABLE_MAGIC = b"formation-jax executable 1\n"
+
+
+def _read_executable(entry: _Entry):
+    """The executable kept for ``entry`` (:func:`_keep_executable`), or None: not kept, the cache is off, or it
+    cannot be read (a warning; it is compiled again and rewritten). Its checksum is verified before XLA loads it,
+    so a damaged file is never run. A program with LAPACK calls needs JAX's CPU LAPACK kernels set up first, which
+    lowering it would have done."""
+    if _state["dir"] is None:
+        return None
+    path = _executable_path(entry)
+    if not os.path.exists(path):
+        return None
+    try:
+        from jax.experimental import serialize_executable
+
+        with open(path, "rb") as fh:
+            data = fh.read()
+        head = len(_EXECUTABLE_MAGIC)
+        digest, payload = data[head:head + 32], data[head + 32:]
+        if data[:head] != _EXECUTABLE_MAGIC or hashlib.sha256(payload).digest() != digest:
+            raise ValueError("damaged (checksum)")
+        if entry.lapack:
+            from jax._src.lax import linalg
+
+            linalg.initialize_lapack()
+        serialized, in_tree, out_tree = pickle.loads(payload)
+        return serialize_executable.deserialize_and_load(serialized, in_tree, out_tree,
+                                                         execution_devices=entry.devices)
+    except Exception as err:
+        warnings.warn(f"formation-jax: kept executable {path} cannot be read ({type(err).__name__}: {err}); "
+                      "compiling it again", RuntimeWarning, stacklevel=4)
+        return None
+
+
+def _keep_executable(entry: _Entry, compiled) -> None:
+    """Write ``compiled`` beside its traced program (checksummed, atomically), for :func:`_read_executable`; a
+    program XLA cannot serialize, or an unwritable folder, is simply not kept."""
+    if _state["dir"] is None:
+        return
+    try:
+        from jax.experimental import serialize_executable
+
+        payload = pickle.dumps(serialize_executable.serialize(compiled), protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # not serializable: read back through the compilation cache instead
+        return
+    from ._io.atomic import atomic_open
+
+    try:
+        with atomic_open(_executable_path(entry), "wb") as fh:
+            fh.write(_EXECUTABLE_MAGIC + hashlib.sha256(payload).digest() + payload)
+    except OSError as err:
+        warnings.warn(f"formation-jax: executable not kept ({err})", RuntimeWarning, stacklevel=4)

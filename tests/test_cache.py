@@ -57,14 +57,40 @@ def first(tmp_path_factory):
 
 def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
     tmp, cache, csv, before, traced = first
-    # the simulation's own program is kept, traced and compiled, not only small helpers
-    assert len(traced) == 1 and traced[0].endswith(".exported"), traced  # no figures: the solve alone
-    assert (cache / "programs" / traced[0]).stat().st_size > 50_000  # the whole solve's StableHLO
-    assert any(name.startswith("jit_call-") for name in before), before  # its executable
+    # the simulation's own program is kept, traced and compiled, not only small helpers: no figures, so the solve
+    # alone, its StableHLO and its executable for this processor
+    exported, kept = sorted(traced, key=lambda name: not name.endswith(".exported"))
+    assert len(traced) == 2 and exported.endswith(".exported") and kept.endswith(".xla"), traced
+    assert kept.startswith(exported.removesuffix("exported"))
+    assert (cache / "programs" / exported).stat().st_size > 50_000  # the whole solve's StableHLO
+    assert (cache / "programs" / kept).stat().st_size > 100_000  # and its machine code
+    assert any(name.startswith("jit_call-") for name in before), before  # also in JAX's compilation cache
     again, _ = run(tmp, cache)
     assert again == csv
     assert entries(cache) == before  # nothing new was compiled (a miss writes a new entry)
     assert programs(cache) == traced  # nor traced
+
+
+def test_a_kept_executable_is_run_without_lapack_or_the_compilation_cache(first):
+    """The second run loads the kept executable whole: JAX's compilation cache is not read (its entries can go),
+    and the solve, which has no LAPACK call, imports no ``scipy.linalg`` (which JAX's LAPACK set-up would)."""
+    tmp, cache, csv, _, _ = first
+    import shutil
+
+    bare = tmp / "bare-cache"
+    shutil.copytree(cache / "programs", bare / "programs")  # only the kept programs and executables
+    scenario = tmp / "s.toml"
+    out = tmp / "bare.csv"
+    code = ("import sys; from formation_jax._cli.main import main; "
+            f"rc = main(['simulate', {str(scenario)!r}, '--out', {str(out)!r}, '--no-plots']); "
+            "print('SCIPY', 'scipy.linalg' in sys.modules); sys.exit(rc)")
+    env = {**os.environ, "FORMATION_JAX_CACHE_DIR": str(bare)}
+    env.pop("EQX_ON_ERROR", None)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes() == csv
+    assert "SCIPY False" in r.stdout, r.stdout
+    assert not [name for name in entries(bare) if name.startswith("jit_call-")]  # the kept solve was not compiled
 
 
 def test_bytecode_is_kept_in_the_cache_only_where_python_writes_none(tmp_path, monkeypatch):
@@ -118,6 +144,7 @@ def test_corrupt_entries_are_compiled_again(first):
     assert out == csv
     assert "Error reading persistent compilation cache entry" in r.stderr  # JAX's warning, then a compile
     assert "cannot be read" in r.stderr and "tracing it again" in r.stderr  # ours, then a trace
+    assert "compiling it again" in r.stderr  # the kept executable fails its checksum: never loaded
     again, r = run(tmp, cache)  # the traced program was written again (JAX leaves its corrupt entries as they are)
     assert again == csv and "cannot be read" not in r.stderr
 
@@ -142,19 +169,53 @@ def test_a_program_that_cannot_be_keyed_or_exported_runs_plainly(tmp_path):
         assert enable_program_cache(tmp_path) == str(tmp_path / "programs")
         out = g(np.arange(3.0))
         np.testing.assert_array_equal(out["y"], [0.0, 2.0, 4.0])
-        assert len(list((tmp_path / "programs").iterdir())) == 1
+        kept = sorted(p.suffix for p in (tmp_path / "programs").iterdir())
+        assert kept == [".exported", ".xla"]  # the traced program and its executable
         g(np.arange(3.0))  # the kept program, in memory: no new trace, no new entry
-        assert len(calls) == 1 and len(list((tmp_path / "programs").iterdir())) == 1
+        assert len(calls) == 1 and len(list((tmp_path / "programs").iterdir())) == 2
         h = cached_program(eqx.filter_jit(lambda x, fn: fn(x)), "test.h")
         assert float(h(np.float64(2.0), lambda v: v + 1.0)) == 3.0  # a lambda: keyed by its address, so plain
-        assert len(list((tmp_path / "programs").iterdir())) == 1
+        assert len(list((tmp_path / "programs").iterdir())) == 2
         cb = cached_program(jax.jit(lambda x: jax.pure_callback(np.sin, jax.ShapeDtypeStruct((), x.dtype), x)),
                             "test.callback")
         assert float(cb(np.float64(0.5))) == np.sin(0.5)  # a host callback: not exportable, plain
-        assert len(list((tmp_path / "programs").iterdir())) == 1
+        assert len(list((tmp_path / "programs").iterdir())) == 2
     finally:
         enable_program_cache(None)
     assert g(np.arange(3.0))["n"] == 3.0  # off again: fn itself
+
+
+def test_a_kept_executable_is_checked_before_it_is_loaded_and_is_per_processor(tmp_path, monkeypatch):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from formation_jax import _programs
+    from formation_jax._programs import cached_program, enable_program_cache
+
+    f = jax.jit(lambda x: 2.0 * jnp.sin(x))
+    x = np.linspace(0.0, 1.0, 5)
+    folder = tmp_path / "programs"
+    try:
+        enable_program_cache(tmp_path)
+        want = np.asarray(cached_program(f, "test.kept")(x))
+        (xla,) = folder.glob("*.xla")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # read back (a new wrapper holds nothing in memory): no warning
+            assert np.array_equal(cached_program(f, "test.kept")(x), want)
+        data = bytearray(xla.read_bytes())
+        data[len(data) // 2] ^= 0xFF  # damaged in the middle: the same length, other machine code
+        xla.write_bytes(bytes(data))
+        with pytest.warns(RuntimeWarning, match="checksum"):
+            assert np.array_equal(cached_program(f, "test.kept")(x), want)  # compiled again, never loaded
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # and rewritten
+            assert np.array_equal(cached_program(f, "test.kept")(x), want)
+        monkeypatch.setitem(_programs._state, "machine", "another-processor")
+        assert np.array_equal(cached_program(f, "test.kept")(x), want)
+        assert len(list(folder.glob("*.xla"))) == 2  # another processor's executable beside this one's
+    finally:
+        enable_program_cache(None)
 
 
 def test_python_call(tmp_path, monkeypatch):
@@ -211,7 +272,8 @@ def test_montecarlo_command_cold_warm_and_without_cache_write_the_same_bytes(tmp
 
     cold = run_mc("cold", cache)
     traced, compiled = programs(cache), entries(cache)
-    assert len(traced) == 2, traced  # the nominal solve and the chunk
+    # the nominal solve and the chunk (over both devices), each with its executable
+    assert sorted(name.rsplit(".", 1)[1] for name in traced) == ["exported", "exported", "xla", "xla"], traced
     assert run_mc("warm", cache) == cold
     assert programs(cache) == traced and entries(cache) == compiled  # nothing traced or compiled again
     assert run_mc("plain", "off") == cold

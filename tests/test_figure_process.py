@@ -133,3 +133,52 @@ def test_lower_priority_lowers_this_process_by_the_niceness():
     code = ("import os; from formation_jax.plots._draw import NICENESS, lower_priority; before = os.nice(0); "
             "lower_priority(); assert os.nice(0) == min(before + NICENESS, 19), (before, os.nice(0))")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize(("argv", "orig", "want"), [
+    (["/venv/bin/formation-jax", "simulate", "s.toml"], None, ["simulate", "s.toml"]),  # the console script
+    (["-m", "simulate"], ["python", "-m", "formation_jax", "simulate"], ["simulate"]),  # python -m formation_jax
+    (["-m", "montecarlo"], ["python", "-X", "importtime", "-B", "-m", "formation_jax", "montecarlo"], ["montecarlo"]),
+    (["-m", "x"], ["python", "-m", "formation_jax.other", "x"], None),  # another module
+    (["script.py", "-m", "formation_jax"], ["python", "script.py", "-m", "formation_jax"], None),  # a user script
+    (["-c"], ["python", "-c", "import formation_jax"], None),
+])
+def test_early_start_recognises_only_the_command(monkeypatch, argv, orig, want):
+    from formation_jax._cli import early
+
+    monkeypatch.setattr(sys, "argv", argv)
+    monkeypatch.setattr(sys, "orig_argv", orig or ["python", *argv])
+    assert early.command_arguments() == want
+
+
+@pytest.mark.skipif(not hasattr(os, "fork") or sys.platform == "darwin", reason="the early start forks siblings")
+def test_early_children_are_taken_over_or_stopped(tmp_path, monkeypatch):
+    from formation_jax._cli import early
+
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/formation-jax", "montecarlo", "s.toml", "--out", "x.npz"])
+    monkeypatch.setenv("FORMATION_JAX_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(early, "usable_cores", lambda: 2)
+    for extra in (["--no-plots"], ["-h"]):  # nothing to draw: nothing started
+        monkeypatch.setattr(sys, "argv", sys.argv[:5] + extra)
+        early.start()
+        assert early.claim(tmp_path / "cache", 2) is None
+    monkeypatch.setattr(sys, "argv", sys.argv[:5])
+    early.start()  # two figures: two children, one forked from the other
+    proc = FigureProcess.start(tmp_path / "cache", 2)
+    try:
+        assert len(proc._children) == 2 and proc._children[1] in proc._children[0].siblings
+        assert early._spawned == {}  # taken over
+        _wait_ready(proc)
+        there = proc.write(_figures(tmp_path, "early"))
+    finally:
+        proc.close()
+    here = write_figures(_figures(tmp_path, "here"))
+    assert [open(p, "rb").read() for p in there] == [open(p, "rb").read() for p in here]
+    early.start()
+    spawned = early._spawned["proc"]
+    assert early.claim(tmp_path / "other-cache", 2) is None  # started for another command: stopped
+    assert spawned.wait(timeout=60) != 0 and early._spawned == {}
+    early.start()
+    spawned = early._spawned["proc"]
+    early.release()  # the command failed before it drew anything
+    assert spawned.wait(timeout=60) != 0 and early._spawned == {}

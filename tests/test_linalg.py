@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from formation_jax._math.linalg import cross, matvec, reverse_mode_tangents
+from formation_jax._math.linalg import cross, expm3, inv3, matvec, reverse_mode_tangents
 
 RNG = np.random.default_rng(7)
 
@@ -93,3 +93,39 @@ def test_mode_fixture_reaches_the_test(mode):
     a = jnp.ones(3)
     jaxpr = str(jax.make_jaxpr(jax.grad(lambda a: jnp.sum(cross(a, a[::-1]))))(a))
     assert ("pad" in jaxpr) == (mode == "component")
+
+
+def test_inv3_is_the_inverse_and_differentiates_like_it():
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(5, 3, 3))
+    A = M @ np.swapaxes(M, -1, -2) + 0.05 * np.eye(3)  # symmetric positive definite, as inertias are
+    A[0] = np.diag([100.0, 120.0, 80.0])
+    Ainv = np.asarray(inv3(A))
+    np.testing.assert_allclose(Ainv, np.linalg.inv(A), rtol=1e-12, atol=1e-15 * np.abs(Ainv).max())
+    np.testing.assert_allclose(Ainv @ A, np.broadcast_to(np.eye(3), A.shape), atol=1e-12)
+    A1 = rng.normal(size=(3, 3))  # a general (non-symmetric) matrix: d(A^-1) = -A^-1 dA A^-1
+    dA = rng.normal(size=(3, 3))
+    _, tangent = jax.jvp(inv3, (A1,), (dA,))
+    inv1 = np.linalg.inv(A1)
+    np.testing.assert_allclose(tangent, -inv1 @ dA @ inv1, rtol=1e-10, atol=1e-12)
+    check_grads(inv3, (A1,), order=2, modes=("fwd", "rev"))
+    text = jax.jit(inv3).lower(A1).as_text()
+    assert "lapack" not in text and "custom_call" not in text  # plain arithmetic: no LAPACK kernel
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-3, 0.05, 1.0, 6.0, 40.0])
+def test_expm3_is_scipys_matrix_exponential(scale):
+    import scipy.linalg
+
+    rng = np.random.default_rng(7)
+    A = scale * rng.normal(size=(4, 3, 3))
+    A[1] = 0.5 * (A[1] + A[1].T)  # symmetric, as the inertia draws' generator is
+    want = np.stack([scipy.linalg.expm(a) for a in A])
+    got = np.asarray(jax.jit(expm3)(A))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
+    if scale == 0.0:
+        assert np.array_equal(got, np.broadcast_to(np.eye(3), A.shape))
+    inverse = np.asarray(expm3(-A[1]))  # e^A e^-A = I, to the rounding of the product's size
+    size = np.abs(got[1]).max() * np.abs(inverse).max()
+    np.testing.assert_allclose(got[1] @ inverse, np.eye(3), atol=1e-13 * size)
+    assert "lapack" not in jax.jit(expm3).lower(A).as_text()

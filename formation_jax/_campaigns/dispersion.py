@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from .._math.linalg import expm3
 from .._math.quaternion import quat_from_rotation_vector, quat_multiply
 from .._scenario import SEED_MAX as SEED_MAX  # noqa: F401  (read from here before the types moved)
 from .._scenario import Dispersion as Dispersion  # the [montecarlo] types are the scenario's; re-exported
@@ -85,7 +86,7 @@ def draw_inputs(scenario: Scenario, dispersion: Dispersion, key: jax.Array) -> D
     m = f.mass_kg * jnp.maximum(1.0 + d.mass_fraction * normal(_MASS, (n,)), _MASS_FLOOR)
     N = normal(_INERTIA, (n, 3, 3))
     H = 0.5 * (N + jnp.swapaxes(N, -1, -2))
-    S = jax.vmap(jax.scipy.linalg.expm)(0.5 * d.inertia_fraction * H)
+    S = expm3(0.5 * d.inertia_fraction * H)  # batched over the followers
     J = S @ f.inertia_kg_m2 @ S
     J = 0.5 * (J + jnp.swapaxes(J, -1, -2))
     area_l = scenario.leader.drag_area_m2 * jnp.maximum(

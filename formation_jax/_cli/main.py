@@ -8,6 +8,7 @@ import sys
 import time
 
 from .._io.atomic import atomic_open
+from . import early
 from . import montecarlo as _cli_montecarlo
 from .errors import CommandError
 
@@ -90,7 +91,7 @@ def _simulate(args) -> int:
     if not args.no_plots:  # the figure processes import matplotlib while this one solves
         from ..plots._process import start_for_command
 
-        start_for_command(args, _cli_montecarlo.usable_cores(), figures=3)  # translation, rotation, ROE
+        start_for_command(args, early.usable_cores(), early.FIGURES["simulate"])  # translation, rotation, ROE
     progress = None
     if args.progress and not args.no_progress:  # simulated seconds and orbits
         import math
@@ -252,6 +253,7 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
         return _run(parser, args)
     finally:
         enable_program_cache(None)
+        early.release()  # figure processes started for this command and never taken over: it failed first
         if args.figure_process is not None:
             args.figure_process.close()
         if restore_bytecode is not None:

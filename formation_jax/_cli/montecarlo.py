@@ -6,6 +6,8 @@ import argparse
 import os
 import time
 
+from .early import FIGURES, usable_cores
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``montecarlo`` subcommand to ``subparsers`` (from ``ArgumentParser.add_subparsers``)."""
@@ -60,14 +62,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     mc.add_argument("--num-processes", type=int, default=None, help="with --distributed: number of processes")
     mc.add_argument("--process-id", type=int, default=None, help="with --distributed: this process's id")
     return mc
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity mask), else the machine's count."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def use_cpu_devices(n: int | None) -> int | None:
@@ -139,7 +133,7 @@ def run(args) -> int:
         from ..plots._process import start_for_command
         from ..plots.montecarlo import montecarlo_figures
 
-        figure_process = start_for_command(args, usable_cores(), figures=2)  # scatter, envelopes
+        figure_process = start_for_command(args, usable_cores(), FIGURES["montecarlo"])  # scatter, envelopes
 
         def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
             scatter = montecarlo_figures(samples, args.plots, kinds=("scatter",))

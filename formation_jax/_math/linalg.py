@@ -25,6 +25,52 @@ def skew(a: Vec3) -> Mat3:
     )
 
 
+def inv3(A: Mat3) -> Mat3:
+    r"""Inverse of a 3 x 3 matrix (batched over leading axes) by its adjugate: with rows $a_0, a_1, a_2$, the
+    columns of $A^{-1}$ are $a_1\times a_2$, $a_2\times a_0$, $a_0\times a_1$ over $\det A = a_0\cdot(a_1\times a_2)$.
+    For the inertia matrices it is used on (symmetric positive definite, validated by the scenario) it agrees with
+    an LU solve to rounding, and it is plain arithmetic: no LAPACK call in the program, so running a kept program
+    imports no ``scipy.linalg`` (which JAX's CPU LAPACK kernels are taken from)."""
+    A = jnp.asarray(A)
+    a0, a1, a2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
+    c0, c1, c2 = cross(a1, a2), cross(a2, a0), cross(a0, a1)
+    det = jnp.sum(a0 * c0, axis=-1)
+    return jnp.stack([c0, c1, c2], axis=-1) / det[..., None, None]
+
+
+# Higham (2005), "The scaling and squaring method for the matrix exponential revisited", Table 2.3 and eq. (2.4):
+# the [13/13] Pade coefficients b_0..b_13 and the largest 1-norm theta_13 at which it is accurate to double rounding
+_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0, 129060195264000.0,
+           10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+_THETA13 = 5.371920351148152
+_MAX_SQUARINGS = 32
+
+
+def expm3(A: Mat3) -> Mat3:
+    r"""Matrix exponential of a 3 x 3 matrix (batched over leading axes): Higham's scaling and squaring with the
+    [13/13] Pade approximant (2005, Algorithm 2.3 at degree 13), $e^A = (r_{13}(A/2^s))^{2^s}$ with the smallest
+    $s \ge 0$ for which $\|A/2^s\|_1 \le \theta_{13}$, the approximant's denominator inverted by :func:`inv3`.
+    It agrees with ``jax.scipy.linalg.expm`` to rounding, with plain arithmetic only: no LAPACK call in the program
+    (:func:`inv3`)."""
+    A = jnp.asarray(A)
+    b = _PADE13
+    norm1 = jnp.max(jnp.sum(jnp.abs(A), axis=-2), axis=-1)
+    s = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm1, 1e-300) / _THETA13)), 0, _MAX_SQUARINGS)
+    A = A * jnp.exp2(-s)[..., None, None]
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=A.dtype), A.shape)
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A4 @ A2
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * eye)
+    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * eye
+    R = inv3((V - U) / b[0]) @ ((V + U) / b[0])  # scaled to about the identity (exactly it for A = 0)
+
+    def square(k, R):
+        return jnp.where((k < s)[..., None, None], R @ R, R)
+
+    return jax.lax.fori_loop(0, _MAX_SQUARINGS, square, R)
+
+
 def _matvec_sum(A: Mat3, x: Vec3) -> Vec3:
     """$A x$ as one multiply and one sum over the last axis: the form whose transpose is a broadcast and a
     multiply (the reverse-mode tangent rules below use it, so a VJP never transposes component slices)."""

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 
+from .._math.linalg import inv3
 from .._orbit.kepler import semi_latus_rectum
 from .._scenario import Scenario
 from .relative.dynamics import ModelParams
@@ -34,10 +35,10 @@ def model_params(sc: Scenario) -> ModelParams:
         inc=o.inclination_rad,
         argp=o.arg_perigee_rad,
         J_l=sc.leader.inertia_kg_m2,
-        J_l_inv=jnp.linalg.inv(sc.leader.inertia_kg_m2),
+        J_l_inv=inv3(sc.leader.inertia_kg_m2),
         m_f=f.mass_kg,
         J_f=f.inertia_kg_m2,
-        J_f_inv=jnp.linalg.inv(f.inertia_kg_m2),
+        J_f_inv=inv3(f.inertia_kg_m2),
         force_lvlh=f.constant_force_lvlh_N,
         torque_fb=f.constant_torque_body_Nm,
         ballistic=pt.drag_coefficient * f.drag_area_m2 / f.mass_kg,

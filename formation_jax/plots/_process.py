@@ -27,8 +27,6 @@ from __future__ import annotations
 import os
 import queue
 import signal
-import subprocess
-import sys
 import threading
 
 from . import _draw
@@ -38,8 +36,6 @@ __all__ = ["FigureProcess", "of_command", "start_for_command"]
 
 TIMEOUT_S = 120.0
 """The longest wait for one figure before the command draws it itself."""
-CHILDREN = 3
-"""At most this many children (one per figure of a command; one only where a single core is usable)."""
 
 
 class _Channel:
@@ -130,23 +126,14 @@ class _Channel:
 
 
 class _Child(_Channel):
-    """A figure process started by the command, which forks ``siblings`` more once it has imported matplotlib
-    (each with its own two pipes, where the system can fork: :func:`formation_jax.plots._draw._serve`)."""
+    """A figure process started for the command (:func:`formation_jax._cli.early.spawn`), which forks its
+    siblings once it has imported matplotlib (``pipes``: this side's ends of each sibling's two pipes, where the
+    system can fork: :func:`formation_jax.plots._draw._serve`)."""
 
-    def __init__(self, env, siblings: int = 0):
-        pipes = [(os.pipe(), os.pipe()) for _ in range(siblings)]  # (jobs r, w), (replies r, w) of each sibling
-        theirs = [(jobs[0], replies[1]) for jobs, replies in pipes]
-        try:
-            # -P: the script's folder (this package's plots/) is not put on sys.path
-            self.proc = subprocess.Popen([sys.executable, "-P", _draw.__file__, *(f"{r},{w}" for r, w in theirs)],
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
-                                         pass_fds=[fd for pair in theirs for fd in pair])
-        finally:
-            for r, w in theirs:
-                os.close(r)
-                os.close(w)
-        super().__init__(self.proc.stdin, self.proc.stdout)
-        self.siblings = [_Channel(os.fdopen(jobs[1], "wb"), os.fdopen(replies[0], "rb")) for jobs, replies in pipes]
+    def __init__(self, proc, pipes):
+        self.proc = proc
+        super().__init__(proc.stdin, proc.stdout)
+        self.siblings = [_Channel(os.fdopen(jobs, "wb"), os.fdopen(replies, "rb")) for jobs, replies in pipes]
 
     def alive(self) -> bool:
         return super().alive() and self.proc.poll() is None
@@ -167,21 +154,20 @@ class FigureProcess:
     def start(cls, cache_dir: str | os.PathLike | None = None, children: int = 1) -> FigureProcess:
         """Start ``children`` children (never raises: without them the figures are drawn in this process);
         ``cache_dir``: the command's cache directory, for their bytecode (module docstring)."""
-        from .._cache import bytecode_directory
+        from .._cli import early
 
-        env = dict(os.environ, MPLBACKEND="Agg")
-        if cache_dir is not None and sys.flags.dont_write_bytecode:
-            env.pop("PYTHONDONTWRITEBYTECODE", None)
-            env["PYTHONPYCACHEPREFIX"] = bytecode_directory(cache_dir)
         children = max(1, children)
         # one child imports matplotlib and forks the others (copies with it imported: one import for them all)
-        siblings = children - 1 if hasattr(os, "fork") and sys.platform != "darwin" else 0
-        if siblings:  # no thread pools in a process that forks (numpy's BLAS would start some)
-            env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        siblings = children - 1 if early.forks() else 0
         started: list[_Channel] = []
+        claimed = early.claim(cache_dir, children)  # started before JAX was imported, for this command
+        if claimed is not None:
+            child = _Child(*claimed)
+            return cls([child, *child.siblings])
+        env = early.child_environment(cache_dir, siblings)
         for i in range(children - siblings):
             try:
-                child = _Child(env, siblings if i == 0 else 0)
+                child = _Child(*early.spawn(env, siblings if i == 0 else 0))
             except (OSError, ValueError):
                 break
             started += [child, *child.siblings]
@@ -223,11 +209,14 @@ class FigureProcess:
 
 
 def start_for_command(args, cores: int, figures: int) -> FigureProcess:
-    """Start a command's figure processes once its input is checked: one per figure it will draw (``figures``),
-    :data:`CHILDREN` at most, and one only where a single core is usable (``cores``; ``args.cache_dir``: its cache
-    directory), kept as ``args.figure_process`` for :func:`of_command`; the command closes them when it ends."""
-    children = 1 if cores <= 1 else min(CHILDREN, figures)
-    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None), children)
+    """Start a command's figure processes once its input is checked (or take over those started before JAX was
+    imported, :mod:`formation_jax._cli.early`): one per figure it will draw (``figures``), three at most, and one
+    only where a single core is usable (``cores``; :func:`formation_jax._cli.early.children_for`;
+    ``args.cache_dir``: its cache directory), kept as ``args.figure_process`` for :func:`of_command`; the command
+    closes them when it ends."""
+    from .._cli.early import children_for
+
+    args.figure_process = FigureProcess.start(getattr(args, "cache_dir", None), children_for(figures, cores))
     return args.figure_process
 
 
