@@ -28,13 +28,14 @@ import functools
 import hashlib
 import os
 import pickle
+import threading
 import warnings
 from collections.abc import Callable
 from typing import Any
 
 __all__ = ["cached_program", "enable_program_cache", "program_cache_directory"]
 
-_state: dict[str, Any] = {"dir": None, "source": None, "diffrax": None, "machine": None}
+_state: dict[str, Any] = {"dir": None, "source": None, "diffrax": None, "machine": None, "listening": False}
 _FORMAT = 1  # bump when the entry layout changes
 
 
@@ -128,8 +129,10 @@ class _Entry:
         if self.compiled is None:
             compiled = _read_executable(self)
             if compiled is None:
+                hits = _cache_hits()
                 compiled = self.call.lower(*self.args).compile()
-                _keep_executable(self, compiled)
+                if _cache_hits() == hits:  # compiled here: one JAX read back from its cache re-serializes broken
+                    _keep_executable(self, compiled)
             self.compiled = compiled
         return self.compiled
 
@@ -271,6 +274,27 @@ def _export(key: str, fn, leaves, treedef, where, dynamic) -> _Entry | None:
     except OSError as err:
         warnings.warn(f"formation-jax: traced program not kept ({err})", RuntimeWarning, stacklevel=3)
     return _Entry(exported, box["tree"], key, _uses_lapack(blob))
+
+
+_HITS = threading.local()
+
+
+def _count_hit(event: str, **kwargs) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _HITS.count = getattr(_HITS, "count", 0) + 1
+
+
+def _cache_hits() -> int:
+    """How many executables this thread has read from JAX's compilation cache (a ``jax.monitoring`` listener,
+    registered on first use; compilations report in the thread that compiles). An executable read from that cache
+    is not kept: serialized again, it loads but fails when run ("Function ... not found", jaxlib 0.10), so only
+    executables compiled in this process are."""
+    if not _state["listening"]:
+        import jax
+
+        jax.monitoring.register_event_listener(_count_hit)
+        _state["listening"] = True
+    return getattr(_HITS, "count", 0)
 
 
 def _uses_lapack(blob: bytes) -> bool:

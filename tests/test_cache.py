@@ -132,6 +132,18 @@ def test_unwritable_directory_warns_and_gives_the_same_bytes(first, tmp_path):
     assert "compilation cache off" in r.stderr
 
 
+def test_an_executable_read_from_jaxs_cache_is_not_kept(first):
+    """Without its kept executable, the solve's executable comes from JAX's compilation cache; serialized again such
+    an executable fails when run, so it is not kept: the next run takes the same path and writes the same bytes."""
+    tmp, cache, csv, _, traced = first
+    (kept,) = [name for name in traced if name.endswith(".xla")]
+    (cache / "programs" / kept).unlink()
+    out, r = run(tmp, cache)
+    assert out == csv and not (cache / "programs" / kept).exists()
+    again, r = run(tmp, cache)
+    assert again == csv, r.stderr
+
+
 def test_corrupt_entries_are_compiled_again(first):
     # last of the command tests: it corrupts the shared cache in place (JAX keys the entries by the directory too,
     # so a copy elsewhere would only miss)
