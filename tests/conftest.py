@@ -18,3 +18,42 @@ import formation_jax  # noqa: F401  (sets the XLA CPU option before JAX creates 
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+# ---- how pytest-xdist shares the tests out (pyproject.toml: --dist loadgroup --no-loadscope-reorder)
+#
+# Each test file is one unit of work, run by one worker, as with --dist loadfile: its tests share the compiled
+# programs of its module-level functions and fixtures. The notebooks are the exception, one unit each: every one
+# runs in its own kernel process and shares nothing with the others, and together they are the longest file.
+# The units are handed out in the order below, longest first (the order of the durations pytest prints at the end
+# of a run on a 2-core machine), so that no long unit starts last while the other worker idles; a file not listed
+# follows in collection order. A stale list costs balance only, never a result.
+LONGEST_FIRST = ("test_adjoint.py", "test_formulations.py", "test_notebooks.py[03", "test_notebooks.py[04",
+                 "test_notebooks.py[06", "test_perturbed_leader_truth.py", "test_perturbed_leader.py",
+                 "test_control.py", "test_notebooks.py[05", "test_montecarlo.py", "test_cache.py",
+                 "test_notebooks.py[02", "test_notebooks.py[01", "test_stm.py", "test_closest_approach.py",
+                 "test_inertial_truth.py")
+
+
+def _unit(item) -> str:
+    """The unit of work of a test: its file, or for a notebook's run, the notebook."""
+    file = item.nodeid.split("::")[0]
+    if item.originalname == "test_notebook_runs":
+        return f"{file}[{item.callspec.id}"
+    return file
+
+
+def _rank(unit: str) -> int:
+    name = unit.rsplit("/", 1)[-1]
+    for k, prefix in enumerate(LONGEST_FIRST):
+        if name.startswith(prefix) and (prefix.endswith(".py") == ("[" not in name)):
+            return k
+    return len(LONGEST_FIRST)
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_unit(item)))
+    items.sort(key=lambda item: _rank(_unit(item)))  # stable: collection order within a unit and among the rest

@@ -203,27 +203,27 @@ def test_a_diffrax_adjoint_dispatched_by_the_package_and_batched_through_simulat
 
     masses = jnp.stack([sc.followers.mass_kg, 1.5 * sc.followers.mass_kg])
     batch = np.asarray(eqx.filter_jit(jax.vmap(g))(masses))
+    one = eqx.filter_jit(g)  # one at a time (equal to RecursiveCheckpointAdjoint's gradient: the test above)
     for k in range(2):
-        ref = np.asarray(eqx.filter_jit(jax.grad(lambda m: trajectory_functional(fj.simulate(
-            eqx.tree_at(lambda s: s.followers.mass_kg, sc, m),
-            adjoint=diffrax.RecursiveCheckpointAdjoint()))))(masses[k]))
-        np.testing.assert_allclose(batch[k], ref, rtol=1e-8, atol=1e-12 * np.max(np.abs(ref)))
+        ref = np.asarray(one(masses[k]))
+        np.testing.assert_allclose(batch[k], ref, rtol=1e-10, atol=1e-12 * np.max(np.abs(ref)))
     assert not np.allclose(batch[0], batch[1], rtol=1e-3)
 
 
 def test_tune_stores_more_steps_when_a_gradient_needs_them(scenario):
     """A ``DiscreteAdjoint`` too small for the horizon: ``tune`` stores four times as many steps and takes the step
-    again, with the result of starting with enough (another compiled program: equal to rounding). Once only, and
+    again, with the result of starting with that many (the same compiled program: equal). Once only, and
     at most to the scenario's own step limit: a solve that fails for another reason (diffrax then runs out of
     steps too) costs one more compilation, not four; beyond that the error is the user's."""
     from formation_jax._campaigns.tuning import _more_steps
 
-    small, big = fj.DiscreteAdjoint(max_steps=40), fj.DiscreteAdjoint(max_steps=256)
+    small, big = fj.DiscreteAdjoint(max_steps=40), fj.DiscreteAdjoint(max_steps=160)
     grown, history = fj.tune(scenario, steps=1, progress=False, adjoint=small)
     ref, ref_history = fj.tune(scenario, steps=1, progress=False, adjoint=big)
     np.testing.assert_allclose(history, ref_history, rtol=1e-12)
     np.testing.assert_allclose(grown.control.kp, ref.control.kp, rtol=1e-12)
-    # 4 x 10 stored steps are still too few for the horizon: one growth, then the error, naming the limit
+    # 4 x 10 stored steps are still too few for the horizon (the 40 above): one growth, then the error, naming the
+    # limit
     with pytest.raises(eqx.EquinoxRuntimeError, match="did not finish within 40 steps"):
         fj.tune(scenario, steps=1, progress=False, adjoint=fj.DiscreteAdjoint(max_steps=10))
     err = eqx.EquinoxRuntimeError("DiscreteAdjoint: the differentiated solve did not finish within 16 steps ...")

@@ -148,7 +148,10 @@ def test_command_simulate_with_absolute_form_4(tmp_path, runs):
 def test_trajectory_gradient_through_absolute_form_4():
     """jax.grad (reverse mode) of a trajectory functional through model = "absolute", form 4 with offset points
     (J2, drag, inputs, rtol = atol = 1e-12), against central differences, as tests/test_gradients.py does for the
-    relative model; and the functional does not depend on the reference points (they change the arithmetic only)."""
+    relative model; and the functional does not depend on the reference points (they change the arithmetic only).
+    By fj.DiscreteAdjoint, the package's transposed steps (a third of the tracing and compiling of diffrax's
+    default RecursiveCheckpointAdjoint here; the two agree to rounding, tests/test_adjoint.py): its closest
+    approach closes over the absolute model's parameters, which a custom VJP must not differentiate."""
     import equinox as eqx
     from helpers import DATA, axpy, direction, dot, loss_of
 
@@ -158,7 +161,7 @@ def test_trajectory_gradient_through_absolute_form_4():
     d["followers"][0]["reference_point_body_m"] = OFFSET_FOLLOWERS[0]
     sc = fj.scenario_from_dict(d, "gradient-absolute-4")
     primal = eqx.filter_jit(lambda s: loss_of(fj.simulate(s)))
-    grad = eqx.filter_jit(jax.grad(lambda s: loss_of(fj.simulate(s))))(sc)
+    grad = eqx.filter_jit(jax.grad(lambda s: loss_of(fj.simulate(s, adjoint=fj.DiscreteAdjoint()))))(sc)
     for select, h in ((lambda p: True, 1e-6), (lambda p: "position_m" in p or "velocity_m_s" in p, 1e-4)):
         dd = direction(sc, select, seed=3)
         fd = (primal(axpy(h, dd, sc)) - primal(axpy(-h, dd, sc))) / (2 * h)

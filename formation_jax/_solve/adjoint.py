@@ -396,6 +396,10 @@ def saved_states(vector_field, solver, y0, args, t1, ts, *, rtol, atol, max_step
     if names != {"y0", "y1", "k"}:
         raise ValueError(f"DiscreteAdjoint needs a solver whose dense output is (y0, y1, k); "
                          f"{type(solver).__name__} is not supported with output times")
+    if separation is not None:  # a jax.tree_util.Partial over traced parameters (the absolute model's): held
+        # fixed, since the closest approach carries no gradient here and a custom_vjp takes no perturbed closure
+        fixed = jax.tree.map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, separation[0])
+        separation = (fixed,) + tuple(separation[1:])
     ys, stats, result, closest = _saved((y0, args, t1, ts), vector_field, solver, rtol, atol,
                                         (max_steps, adjoint.max_steps), throw, progress_meter, dt0, separation)
     closest = jax.lax.stop_gradient(closest)  # documented: the closest approach carries no gradient here

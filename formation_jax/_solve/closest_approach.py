@@ -246,6 +246,9 @@ def wrap(solver, separation, n: int, *, linear: bool = True, between_followers: 
         kind = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}.get(type(adjoint))
         if kind is not None:
             solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
+    if isinstance(separation, jax.tree_util.Partial):  # a static field: its arrays closed over, not static leaves
+        fn = separation
+        separation = lambda y: fn(y)  # noqa: E731
     a, b = pair_indices(n, between_followers=between_followers, group=group)
     return ClosestApproachSolver(solver=solver, separation=separation, pairs=(tuple(a.tolist()), tuple(b.tolist())),
                                  linear=linear)

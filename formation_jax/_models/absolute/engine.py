@@ -412,7 +412,8 @@ def solve_absolute(sc: Scenario, ap: AbsoluteParams, inputs, **integrate_kwargs)
     coordinates of :class:`Trajectory`."""
     sol = integrate(sc, absolute_vector_field, absolute_initial_state(sc, ap), (ap, inputs),
                     t1=sc.simulation.duration_s, ts=output_times(sc), flatten=ap.model.leader,
-                    separation=lambda y: _relative_motion(y, ap), separation_linear=False, **integrate_kwargs)
+                    separation=jax.tree_util.Partial(_relative_motion, ap=ap),  # ap a leaf, not a closure
+                    separation_linear=False, **integrate_kwargs)
     ys, lks = jax.vmap(lambda y: relative_state(y, ap))(sol.ys)
     nu = unwrap_true_anomaly(ys.nu, sc.orbit.true_anomaly_rad)
     return Trajectory(
@@ -422,7 +423,7 @@ def solve_absolute(sc: Scenario, ap: AbsoluteParams, inputs, **integrate_kwargs)
         result=result_code(sol), **trajectory_fields(sol, sc.followers.count))
 
 
-def _relative_motion(y: AbsoluteState, ap: AbsoluteParams):
+def _relative_motion(y: AbsoluteState, *, ap: AbsoluteParams):
     """The followers' centres of mass relative to the leader's and their rates (LVLH, v = dp/dt seen there): a
     nonlinear function of the state (the attitudes place the centres of mass)."""
     ys, _ = relative_state(y, ap)
