@@ -170,7 +170,10 @@ def primal():
 
 @pytest.fixture(scope="module")
 def reverse_grad(scenario):
-    return eqx.filter_jit(jax.grad(lambda sc: loss_of(fj.simulate(sc))))(scenario)
+    """By fj.DiscreteAdjoint, whose transposed steps are the package's own code (diffrax's default adjoint is JAX's
+    transposition of the solver loop: equal to this one to rounding, tests/test_adjoint.py, at three times the
+    tracing and compiling), checked below against central differences and forward mode."""
+    return eqx.filter_jit(jax.grad(lambda sc: loss_of(fj.simulate(sc, adjoint=fj.DiscreteAdjoint()))))(scenario)
 
 
 GRADIENT_CASES = {
@@ -189,18 +192,6 @@ def test_reverse_mode_matches_central_differences(name, scenario, primal, revers
 
 def test_forward_mode_matches_reverse_mode(scenario, reverse_grad):
     assert_forward_matches_reverse(scenario, reverse_grad)
-
-
-def test_discrete_adjoint_matches_recursive_checkpointing(scenario, reverse_grad):
-    """fj.DiscreteAdjoint through simulate with a perturbed leader: every leaf of the gradient equals diffrax's
-    RecursiveCheckpointAdjoint one (to 1e-8 of the leaf; leaves that symmetry makes zero, such as the node's right
-    ascension under axisymmetric J2 and a co-rotating atmosphere, to 1e-8 of the largest)."""
-    g = eqx.filter_jit(jax.grad(lambda s: loss_of(fj.simulate(s, adjoint=fj.DiscreteAdjoint()))))(scenario)
-    big = max(float(np.max(np.abs(np.asarray(x)))) for x in jax.tree.leaves(reverse_grad))
-    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(reverse_grad)[0], jax.tree.leaves(g), strict=True):
-        a, b = np.asarray(a), np.asarray(b)
-        scale = max(float(np.max(np.abs(a))), 1e-6 * big)
-        assert np.max(np.abs(a - b)) <= 1e-8 * scale, jax.tree_util.keystr(path)
 
 
 # ---------------------------------------------------------------------------------------------- Monte Carlo
