@@ -121,9 +121,9 @@ def start() -> None:
 
         cache = None if "--no-cache" in argv[1:] else cache_directory()
         children = children_for(FIGURES[argv[0]], usable_cores())
-        siblings = children - 1 if forks() else 0
-        if siblings != children - 1:  # no fork: one process each, which the command starts as before
+        if children > 1 and not forks():  # no fork: one process each, which the command starts as before
             return
+        siblings = children - 1
         proc, pipes = spawn(child_environment(cache, siblings), siblings)
         _spawned.update(key=(cache, children), proc=proc, pipes=pipes)
     except Exception:
