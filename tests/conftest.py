@@ -7,6 +7,8 @@ computation: hence the import here, before any test module runs.
 
 import os
 
+import pytest
+
 # the commands turn on the persistent compilation cache (and, for simulate and montecarlo, equinox's checks as NaN
 # outputs) for the rest of their process: not in this shared test process, where main() is called in-process.
 # tests/test_cache.py runs the commands in subprocesses with their own cache directories.
@@ -44,16 +46,15 @@ def _unit(item) -> str:
 
 
 def _rank(unit: str) -> int:
+    """The place of ``unit`` in :data:`LONGEST_FIRST`: a file by its name, a notebook by the start of its own."""
     name = unit.rsplit("/", 1)[-1]
-    for k, prefix in enumerate(LONGEST_FIRST):
-        if name.startswith(prefix) and (prefix.endswith(".py") == ("[" not in name)):
+    for k, entry in enumerate(LONGEST_FIRST):
+        if name == entry or ("[" in entry and name.startswith(entry)):
             return k
     return len(LONGEST_FIRST)
 
 
 def pytest_collection_modifyitems(config, items):
-    import pytest
-
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_unit(item)))
     items.sort(key=lambda item: _rank(_unit(item)))  # stable: collection order within a unit and among the rest
