@@ -116,6 +116,7 @@ class _Entry:
         self.devices = jax.devices()[:exported.nr_devices]
         mesh = Mesh(np.asarray(self.devices), ("devices",))
         self.sharding = NamedSharding(mesh, PartitionSpec())
+        self.exported = exported
         self.call = jax.jit(exported.call, in_shardings=self.sharding)
         self.args = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.in_avals]
         self.out_tree = out_tree
@@ -124,14 +125,22 @@ class _Entry:
 
     def executable(self):
         """The program's executable: read back whole from the cache where it is kept there (:func:`_read_executable`:
-        no lowering, no compilation-cache lookup), else lowered and compiled (the executable then comes from JAX's
-        compilation cache where it is there) and kept."""
+        no lowering, no compilation-cache lookup), else lowered and compiled, and kept. Where the executable came from
+        JAX's compilation cache (the program was traced again, for instance by a new version of the package, but
+        compiles to what the cache holds), it cannot be kept (:func:`_cache_hits`): it is compiled once more here,
+        outside that cache (:func:`_compile_here`), and that one is kept. Otherwise every later process would lower
+        the program and look it up in the compilation cache again (0.5 to 1 s for ``simulate`` on 2 cores)."""
         if self.compiled is None:
             compiled = _read_executable(self)
             if compiled is None:
                 hits = _cache_hits()
                 compiled = self.call.lower(*self.args).compile()
-                if _cache_hits() == hits:  # compiled here: one JAX read back from its cache re-serializes broken
+                if _cache_hits() != hits:  # read back from JAX's cache: serialized again, it would fail when run
+                    here = _compile_here(self)
+                    if here is not None:
+                        compiled = here
+                        _keep_executable(self, compiled)
+                else:
                     _keep_executable(self, compiled)
             self.compiled = compiled
         return self.compiled
@@ -295,6 +304,26 @@ def _cache_hits() -> int:
         jax.monitoring.register_event_listener(_count_hit)
         _state["listening"] = True
     return getattr(_HITS, "count", 0)
+
+
+def _compile_here(entry: _Entry):
+    """``entry``'s program compiled in this process with JAX's compilation cache off (and nothing written to it), or
+    None where that fails. A new jitted function of the program, so that no in-memory lowering or executable is
+    reused; the cache is back on, as it was, before this returns."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
+    was = jax.config.jax_enable_compilation_cache
+    try:
+        jax.config.update("jax_enable_compilation_cache", False)
+        compilation_cache.reset_cache()  # JAX decides once per process whether the cache is used: decided again
+        call = entry.exported.call
+        return jax.jit(lambda *args: call(*args), in_shardings=entry.sharding).lower(*entry.args).compile()
+    except Exception:
+        return None
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was)
+        compilation_cache.reset_cache()
 
 
 def _uses_lapack(blob: bytes) -> bool:

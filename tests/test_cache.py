@@ -132,16 +132,19 @@ def test_unwritable_directory_warns_and_gives_the_same_bytes(first, tmp_path):
     assert "compilation cache off" in r.stderr
 
 
-def test_an_executable_read_from_jaxs_cache_is_not_kept(first):
-    """Without its kept executable, the solve's executable comes from JAX's compilation cache; serialized again such
-    an executable fails when run, so it is not kept: the next run takes the same path and writes the same bytes."""
-    tmp, cache, csv, _, traced = first
+def test_an_executable_in_jaxs_cache_is_compiled_here_once_and_kept(first):
+    """Without its kept executable, the solve's executable would come from JAX's compilation cache, and such an
+    executable, serialized again, fails when run: it is compiled here instead, outside that cache, and kept, so the
+    next run loads it (and runs it: the same bytes) without lowering it or reading JAX's cache."""
+    tmp, cache, csv, before, traced = first
     (kept,) = [name for name in traced if name.endswith(".xla")]
     (cache / "programs" / kept).unlink()
     out, r = run(tmp, cache)
-    assert out == csv and not (cache / "programs" / kept).exists()
-    again, r = run(tmp, cache)
+    assert out == csv and (cache / "programs" / kept).exists(), r.stderr
+    assert entries(cache) == before  # compiled outside JAX's cache: nothing written there
+    again, r = run(tmp, cache, env_extra={"JAX_LOG_COMPILES": "1"})
     assert again == csv, r.stderr
+    assert "Persistent compilation cache hit for 'jit_call'" not in r.stderr  # the kept executable, loaded whole
 
 
 def test_corrupt_entries_are_compiled_again(first):

@@ -93,6 +93,60 @@ def test_a_laid_out_figure_is_drawn_once_by_savefig(tmp_path):
     assert len(draws) == 1
 
 
+def _every_kind(n=2):
+    """Arrays for every figure kind, ``n`` followers."""
+    t = np.linspace(0.0, 900.0, 16)
+    rng = np.random.default_rng(0)
+    p = np.cumsum(rng.normal(size=(16, n, 3)), axis=0)
+    q = rng.normal(size=(16, n, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    e = np.abs(p[..., 0])
+    return {"translation": {"t": t, "p": p, "v": 0.01 * p},
+            "rotation": {"t": t, "q": q, "euler_deg": 10.0 * p, "w": 1e-3 * p},
+            "roe": {"t": t, "d": np.concatenate([p, -p], axis=-1), "margin": e},
+            "envelopes": {"t": t, "p5": e, "p50": 2.0 * e, "p95": 3.0 * e, "mean": 2.5 * e, "solved": 9},
+            "scatter": {"dp": rng.normal(size=(50, n, 3)), "p_nominal": p[-1], "t_final": 900.0}}
+
+
+@pytest.mark.parametrize("kind", ["translation", "rotation", "roe", "envelopes", "scatter"])
+def test_a_figure_made_ahead_draws_the_same_file_and_the_png_is_savefigs_drawing(kind):
+    """A figure process makes its figure's axes ahead (``_draw.prepare``): the same file as one made when drawn.
+    The PNG is encoded by the package (RGB: the figures are opaque), from the pixels ``savefig`` draws."""
+    import io
+
+    from PIL import Image
+
+    from formation_jax.plots import _draw
+
+    kwargs = _every_kind()[kind]
+    png = _draw.render(kind, kwargs)
+    assert _draw.render(kind, kwargs, _draw.prepare(kind, 2)) == png
+    image = Image.open(io.BytesIO(png))
+    assert image.mode == "RGB" and image.info["dpi"] == pytest.approx((_draw.DPI, _draw.DPI), abs=0.05)  # per metre
+    fig = _draw._new_figure(kind, 2, _draw.DPI)
+    _draw.BUILDERS[kind](**kwargs, fig=fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_draw.DPI)  # matplotlib's own PNG of the same figure: RGBA, opaque
+    theirs = np.asarray(Image.open(buf))
+    assert theirs.shape[:2] == (image.height, image.width) and np.all(theirs[..., 3] == 255)
+    assert np.array_equal(np.asarray(image), theirs[..., :3])
+
+
+def test_children_make_their_figures_ahead_and_draw_the_same_files(tmp_path):
+    proc = FigureProcess.start(children=2)
+    try:
+        figures = _figures(tmp_path, "ahead")
+        proc.prepare(("translation", "roe"), 1)  # what each child will draw: the same files
+        there = proc.write(figures)
+        proc.prepare(("translation", "roe"), 1)  # each child is sent the other's figure: drawn all the same
+        swapped = proc.write([(k, kw, path.replace(".png", "-2.png")) for k, kw, path in reversed(figures)])
+    finally:
+        proc.close()
+    here = write_figures(_figures(tmp_path, "here"))
+    assert [open(p, "rb").read() for p in there] == [open(p, "rb").read() for p in here]
+    assert [open(p, "rb").read() for p in swapped] == [open(p, "rb").read() for p in reversed(here)]
+
+
 @pytest.mark.parametrize("children", [1, 2])
 def test_a_dead_child_is_replaced_by_this_process(tmp_path, children):
     proc = FigureProcess.start(children=children)

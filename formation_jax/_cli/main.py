@@ -31,7 +31,8 @@ def _build_parser() -> argparse.ArgumentParser:
         description=(
             "Integrate the 6DOF relative model of every follower of SCENARIO (default: the built-in seed "
             "scenario of Svendsen et al. Sec. 4) and write the trajectory CSV (one row per follower per "
-            "output time) and two figures: relative position/velocity and relative attitude/angular velocity."
+            "output time) and three figures: relative position/velocity, relative attitude/angular velocity and "
+            "the relative orbital elements with the passive-safety margin."
         ),
     )
     sim.add_argument("scenario", nargs="?", default=None,
@@ -91,7 +92,8 @@ def _simulate(args) -> int:
     if not args.no_plots:  # the figure processes import matplotlib while this one solves
         from ..plots._process import start_for_command
 
-        start_for_command(args, early.usable_cores(), early.FIGURES["simulate"])  # translation, rotation, ROE
+        start_for_command(args, early.usable_cores(), early.FIGURES["simulate"]).prepare(
+            ("translation", "rotation", "roe"), scenario.followers.count)  # the figures below, in their order
     progress = None
     if args.progress and not args.no_progress:  # simulated seconds and orbits
         import math
@@ -134,6 +136,16 @@ def _simulate(args) -> int:
         k, i = np.argwhere(r_f < R_EARTH)[0]
         raise CommandError(f"{source}: followers[{i}] is below the Earth's surface at t = {t_s[k]:g} s "
                            f"(altitude {(r_f[k, i] - R_EARTH) / 1e3:.3f} km; no CSV written)")
+    drawing = None
+    if not args.no_plots:  # drawn by the figure processes while the files are written
+        from ..plots._process import of_command
+        from ..plots.roe import roe_figures
+        from ..plots.trajectory import trajectory_figures
+
+        ctl = scenario.control
+        targets = {} if ctl is None else {"target_position": ctl.position_m, "target_attitude": ctl.attitude}
+        figures = trajectory_figures(traj, args.plots, **targets) + roe_figures(scenario, traj, args.plots)
+        drawing = figures, of_command(args).submit(figures)
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
     traj.to_csv(args.out)
@@ -147,15 +159,8 @@ def _simulate(args) -> int:
         os.makedirs(os.path.dirname(os.path.abspath(args.oem)), exist_ok=True)
         traj.to_oem(args.oem, scenario.orbit.epoch, comments=[f"formation-jax simulate {source}"])
         print(f"wrote CCSDS OEM: {os.path.abspath(args.oem)}")
-    if not args.no_plots:
-        from ..plots._process import of_command
-        from ..plots.roe import roe_figures
-        from ..plots.trajectory import trajectory_figures
-
-        ctl = scenario.control
-        targets = {} if ctl is None else {"target_position": ctl.position_m, "target_attitude": ctl.attitude}
-        figures = trajectory_figures(traj, args.plots, **targets) + roe_figures(scenario, traj, args.plots)
-        for path in of_command(args).write(figures):
+    if drawing is not None:
+        for path in of_command(args).collect(*drawing):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0
 

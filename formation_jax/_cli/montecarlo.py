@@ -133,7 +133,8 @@ def run(args) -> int:
         from ..plots._process import start_for_command
         from ..plots.montecarlo import montecarlo_figures
 
-        figure_process = start_for_command(args, usable_cores(), FIGURES["montecarlo"])  # scatter, envelopes
+        figure_process = start_for_command(args, usable_cores(), FIGURES["montecarlo"])
+        figure_process.prepare(("scatter", "envelopes"), scenario.followers.count)  # in the order they are sent
 
         def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
             scatter = montecarlo_figures(samples, args.plots, kinds=("scatter",))

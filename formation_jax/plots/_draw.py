@@ -39,6 +39,54 @@ def _tight(fig) -> None:
     fig.set_layout_engine(None)
 
 
+def _new_figure(kind: str, followers: int = 1, dpi: float | None = None):
+    """The empty figure (its axes, nothing drawn) that the builder of ``kind`` draws into, for ``followers``
+    followers (only the envelopes have one panel each); ``dpi``: the figure's own resolution (default
+    matplotlib's). :func:`render` makes it at :data:`DPI`, the file's, so that the layout's text extents are
+    measured once, for the file."""
+    plt = _pyplot()
+    if kind == "translation":
+        return plt.subplots(3, 2, figsize=(11, 7.5), sharex=True, dpi=dpi)[0]
+    if kind == "rotation":
+        return plt.subplots(3, 1, figsize=(10, 8.5), sharex=True, dpi=dpi)[0]
+    if kind == "roe":
+        fig = plt.figure(figsize=(13, 4.6), dpi=dpi)
+        grid = fig.add_gridspec(1, 3, width_ratios=(1.0, 1.0, 1.4))
+        for k in range(3):
+            fig.add_subplot(grid[0, k])
+        return fig
+    if kind == "envelopes":
+        return plt.subplots(followers, 1, figsize=(10, 3.2 * followers + 1.0), sharex=True, squeeze=False,
+                            dpi=dpi)[0]
+    if kind == "scatter":
+        return plt.subplots(1, 3, figsize=(14, 4.6), dpi=dpi)[0]
+    raise ValueError(f"unknown figure kind {kind!r}")
+
+
+def followers_of(kind: str, kwargs: dict) -> int:
+    """The number of followers a figure's arrays hold (what its empty figure depends on: :func:`_new_figure`)."""
+    if kind == "scatter":
+        return int(np.shape(kwargs["p_nominal"])[0])
+    return int(np.shape(kwargs[{"translation": "p", "rotation": "q", "roe": "d", "envelopes": "p50"}[kind]])[1])
+
+
+def prepare(kind: str, followers: int):
+    """The empty figure :func:`render` will draw ``kind`` into, made ahead, while a figure process waits for the
+    arrays: the axes, their first ticks and the renderer, about a quarter of a figure's time, no longer in the
+    time from the arrays to the file. It draws the same file as a figure made by :func:`render` itself
+    (``tests/test_figure_process.py``)."""
+    fig = _new_figure(kind, followers, DPI)
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.get_major_ticks(PREPARED_TICKS)
+    fig.canvas.get_renderer()
+    return fig
+
+
+PREPARED_TICKS = 8
+"""Major ticks made ahead per axis by :func:`prepare` (about what the figures show: more are made when drawn)."""
+
+
 def time_axis(t):
     """Seconds, minutes or hours, whichever reads best for the span of ``t``: (values, axis label)."""
     t = np.asarray(t)
@@ -70,12 +118,11 @@ def _three_panels(axes_row, t, data, labels, ylabel_fmt, follower_labels):
 def translation(t, p, v, title=None, target_position=None, fig=None):
     """Relative position and velocity (LVLH), (T, n, 3) each, over the times ``t`` (seed 002 Fig. 3); into the
     six axes of ``fig`` when given."""
-    plt = _pyplot()
     t, tlabel = time_axis(t)
     n = p.shape[1]
     names = [f"follower {j}" for j in range(n)]
-    fig, axes = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True) if fig is None else (fig, fig.axes)
-    axes = np.asarray(axes).reshape(3, 2)
+    fig = _new_figure("translation") if fig is None else fig
+    axes = np.asarray(fig.axes).reshape(3, 2)
     _three_panels(axes[:, 0], t, p, ["x (radial)", "y (along-track)", "z (normal)"], "{} [m]", names)
     _three_panels(axes[:, 1], t, v, ["dx/dt", "dy/dt", "dz/dt"], "{} [m/s]", names)
     if target_position is not None:
@@ -96,10 +143,10 @@ def rotation(t, q, euler_deg, w, title=None, target_attitude=None, fig=None):
     """Relative attitude (quaternions (T, n, 4), sign-continuous, and roll-pitch-yaw in degrees (T, n, 3)) and
     angular velocity (T, n, 3) over the times ``t`` (seed 002 Fig. 4); into the three axes of ``fig`` when
     given."""
-    plt = _pyplot()
     t, tlabel = time_axis(t)
     n = q.shape[1]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True) if fig is None else (fig, fig.axes)
+    fig = _new_figure("rotation") if fig is None else fig
+    axes = fig.axes
     comp = ["eta", "eps1", "eps2", "eps3"]
     for j in range(n):
         for i in range(4):
@@ -145,15 +192,13 @@ def _vector_panel(ax, xy, names, xlabel, ylabel, title):
     ax.grid(True, alpha=0.3)
 
 
-def roe(t, d, margin, title=None):
+def roe(t, d, margin, title=None, fig=None):
     """Relative orbital elements ``d`` (T, n, 6; metres) and the passive-safety margin (T, n) over ``t``: the e
-    and i vectors in square panels, the margin over time."""
-    plt = _pyplot()
+    and i vectors in square panels, the margin over time; into the three axes of ``fig`` when given."""
     t, tlabel = time_axis(t)
     names = [f"follower {j}" for j in range(d.shape[1])]
-    fig = plt.figure(figsize=(13, 4.6))
-    grid = fig.add_gridspec(1, 3, width_ratios=(1.0, 1.0, 1.4))
-    ax_e, ax_i, ax_m = (fig.add_subplot(grid[0, k]) for k in range(3))
+    fig = _new_figure("roe") if fig is None else fig
+    ax_e, ax_i, ax_m = fig.axes
     _vector_panel(ax_e, d[..., 2:4], names, "a dex [m]", "a dey [m]", "relative eccentricity vector")
     _vector_panel(ax_i, d[..., 4:6], names, "a dix [m]", "a diy [m]", "relative inclination vector")
     for j in range(d.shape[1]):
@@ -169,13 +214,13 @@ def roe(t, d, margin, title=None):
     return fig
 
 
-def envelopes(t, p5, p50, p95, mean, solved, title=None):
+def envelopes(t, p5, p50, p95, mean, solved, title=None, fig=None):
     """Monte Carlo position errors over ``t``, (T, n) each: the 5-95 % band, median and mean per follower
-    (log scale), of ``solved`` samples."""
-    plt = _pyplot()
+    (log scale), of ``solved`` samples; into the n axes of ``fig`` when given."""
     t, tlabel = time_axis(t)
     n = p50.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(10, 3.2 * n + 1.0), sharex=True, squeeze=False)
+    fig = _new_figure("envelopes", n) if fig is None else fig
+    axes = np.asarray(fig.axes).reshape(n, 1)
     for j, ax in enumerate(axes[:, 0]):
         ax.fill_between(t, p5[:, j], p95[:, j], color="C0", alpha=0.3, label="5-95 %")
         ax.plot(t, p50[:, j], color="C0", label="median")
@@ -192,12 +237,12 @@ def envelopes(t, p5, p50, p95, mean, solved, title=None):
     return fig
 
 
-def scatter(dp, p_nominal, t_final, title=None):
+def scatter(dp, p_nominal, t_final, title=None, fig=None):
     """Final relative positions of the solved samples as offsets ``dp`` (S, n, 3) from the nominal final
-    position ``p_nominal`` (n, 3), three LVLH projections."""
-    plt = _pyplot()
+    position ``p_nominal`` (n, 3), three LVLH projections; into the three axes of ``fig`` when given."""
     n = p_nominal.shape[0]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6))
+    fig = _new_figure("scatter") if fig is None else fig
+    axes = fig.axes
     labels = ["x - x_nominal (radial) [m]", "y - y_nominal (along-track) [m]", "z - z_nominal (normal) [m]"]
     for ax, (i, k) in zip(axes, ((1, 0), (1, 2), (0, 2)), strict=True):
         for j in range(n):
@@ -222,24 +267,38 @@ BUILDERS = {"translation": translation, "rotation": rotation, "roe": roe, "envel
 
 
 def png_bytes(fig) -> bytes:
-    """``fig`` as a PNG at :data:`DPI`."""
+    """``fig`` as a PNG at :data:`DPI`: drawn by ``savefig`` (its colours and settings), encoded here, as RGB where
+    the drawing is opaque (the figures are: a fifth less time to encode than RGBA, and a tenth smaller files)."""
+    import matplotlib
+    from PIL import Image, PngImagePlugin
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    return buf.getvalue()
+    fig.savefig(buf, format="rgba", dpi=DPI)  # the pixels, row by row, as savefig draws them for a PNG
+    width = int(fig.get_figwidth() * DPI)  # what the Agg canvas is at this resolution (its int of the width)
+    rgba = np.frombuffer(buf.getbuffer(), np.uint8).reshape(-1, width, 4)
+    image = Image.fromarray(rgba[..., :3] if np.all(rgba[..., 3] == 255) else rgba)
+    info = PngImagePlugin.PngInfo()  # what matplotlib's own PNGs say
+    info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
+    out = io.BytesIO()
+    image.save(out, format="png", dpi=(DPI, DPI), pnginfo=info)
+    return out.getvalue()
 
 
-def render(kind: str, kwargs: dict) -> bytes:
-    """Draw the figure ``kind`` from ``kwargs`` and return its PNG bytes (the figure is closed)."""
-    fig = BUILDERS[kind](**kwargs)
+def render(kind: str, kwargs: dict, fig=None) -> bytes:
+    """Draw the figure ``kind`` from ``kwargs`` and return its PNG bytes (the figure is closed); ``fig``: its empty
+    figure made ahead (:func:`prepare`), else made here."""
+    fig = _new_figure(kind, followers_of(kind, kwargs), DPI) if fig is None else fig
     try:
+        BUILDERS[kind](**kwargs, fig=fig)
         return png_bytes(fig)
     finally:
         _pyplot().close(fig)
 
 
 # the figure process's protocol, on its standard input and output (a forked sibling: on the two pipes it is given):
-# messages of an 8-byte length and a pickle. In: (kind, kwargs), or None to stop. Out: ("ready", pid) once
-# matplotlib is imported, then per figure ("png", bytes) or ("error", "Type: message").
+# messages of an 8-byte length and a pickle. In: ("prepare", kind, followers) (make that empty figure ahead:
+# prepare), ("draw", kind, kwargs), or None to stop. Out: ("ready", pid) once matplotlib is imported, then per figure
+# drawn ("png", bytes) or ("error", "Type: message").
 
 def send(stream, message) -> None:
     """Write one message (a picklable object) to the binary ``stream``."""
@@ -312,6 +371,7 @@ def _serve(siblings: list[str]) -> int:
 def _answer(jobs, replies) -> int:
     """Draw every job read from ``jobs`` and write its reply to ``replies`` until told to stop."""
     send(replies, ("ready", os.getpid()))
+    prepared: dict = {}  # (kind, followers) -> the empty figure made ahead
     while True:
         try:
             job = receive(jobs)
@@ -319,9 +379,17 @@ def _answer(jobs, replies) -> int:
             return 0
         if job is None:
             return 0
-        kind, kwargs = job
+        tag, kind, value = job
+        if tag == "prepare":
+            try:
+                if (kind, value) not in prepared:
+                    prepared[kind, value] = prepare(kind, value)
+            except Exception:  # only an accelerator: the figure is then made when drawn, and an error shown there
+                pass
+            continue
         try:
-            send(replies, ("png", render(kind, kwargs)))
+            fig = prepared.pop((kind, followers_of(kind, value)), None)
+            send(replies, ("png", render(kind, value, fig)))
         except Exception as err:  # reported to the command, which draws it itself and shows the error then
             send(replies, ("error", f"{type(err).__name__}: {err}"))
 

@@ -47,6 +47,7 @@ class _Channel:
         self.pid: int | None = None  # from its "ready" message
         self.gone = False  # its replies ended: it exited, died or closed them
         self.replies: queue.Queue = queue.Queue()
+        self._sending = threading.Lock()  # one message at a time on the jobs pipe
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
@@ -63,15 +64,18 @@ class _Channel:
     def alive(self) -> bool:
         return self.jobs is not None and not self.gone
 
-    def feed(self, jobs) -> None:
+    def feed(self, messages) -> None:
+        """Send ``messages`` (:mod:`formation_jax.plots._draw`'s protocol) from a thread: a large job fills the pipe
+        while the child writes a reply."""
         stream = self.jobs
         if stream is None:  # closed: its figures are drawn by the command
             return
 
-        def run():  # a thread: a large job fills the pipe while the child writes a reply
+        def run():
             try:
-                for kind, kwargs in jobs:
-                    _draw.send(stream, (kind, kwargs))
+                for message in messages:
+                    with self._sending:
+                        _draw.send(stream, message)
             except (OSError, ValueError):
                 pass
 
@@ -173,15 +177,29 @@ class FigureProcess:
             started += [child, *child.siblings]
         return cls(started)
 
+    def _owners(self, count: int) -> list:
+        """The children the next ``count`` figures go to: the live ones in turn, from the last figure's."""
+        live = [c for c in self._children if c.alive()]
+        return [live[(self._sent + i) % len(live)] if live else None for i in range(count)]
+
+    def prepare(self, kinds, followers: int) -> None:
+        """Have the children make the empty figures of the next figures :meth:`submit` will send (``kinds``, in
+        that order, of ``followers`` followers) while the command solves (:func:`formation_jax.plots._draw.prepare`):
+        about a quarter of each figure's time, out of the wait for the files. A figure sent to another child than
+        this one expected is drawn all the same."""
+        for kind, child in zip(kinds, self._owners(len(kinds)), strict=True):
+            if child is not None:
+                child.feed([("prepare", kind, int(followers))])
+
     def submit(self, figures: list[tuple[str, dict, str]]) -> list:
         """Send every (kind, arrays, path) to be drawn and return at once, so that the command writes its other
         files meanwhile; :meth:`collect` writes them. The figures go to the live children in turn, carrying on
         from the last call's (two calls of one figure each go to two children)."""
-        live = [c for c in self._children if c.alive()]
-        owner = [live[(self._sent + i) % len(live)] if live else None for i in range(len(figures))]
+        owner = self._owners(len(figures))
         self._sent += len(figures)
-        for child in live:
-            child.feed([(kind, kwargs) for (kind, kwargs, _), o in zip(figures, owner, strict=True) if o is child])
+        for child in {id(o): o for o in owner if o is not None}.values():
+            child.feed([("draw", kind, kwargs) for (kind, kwargs, _), o in zip(figures, owner, strict=True)
+                        if o is child])
         return owner
 
     def collect(self, figures: list[tuple[str, dict, str]], owner: list) -> list[str]:
