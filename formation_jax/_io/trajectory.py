@@ -88,10 +88,8 @@ class Trajectory(eqx.Module):
 
     def follower_radius(self) -> np.ndarray:
         """$|r_f| = |r_l e_r + p|$ (T, n) [m]: each follower's distance from the Earth's centre."""
-        from .._models.relative.translation import follower_radius
-
         r = np.linalg.norm(np.asarray(self.r_l), axis=-1)[:, None]
-        return np.asarray(follower_radius(r, np.asarray(self.p)))
+        return np.asarray(_follower_radius()(r, np.asarray(self.p)))
 
     def to_oem(self, path: str | os.PathLike, epoch: str, *, comments=()) -> None:
         """Write the CCSDS OEM of ``shared/spec/scenario.md``: one file, one segment per spacecraft (``leader``,
@@ -142,3 +140,21 @@ def read_csv(path) -> dict[str, np.ndarray]:
         "q": np.transpose(blocks[:, :, 8:12], (1, 0, 2)),
         "w": np.transpose(blocks[:, :, 12:15], (1, 0, 2)),
     }
+
+
+def _follower_radius():
+    """:func:`formation_jax._models.relative.translation.follower_radius` as one jitted program, kept by the commands
+    (:mod:`formation_jax._programs`): called on arrays op by op, its square root alone would be lowered and looked
+    up in the compilation cache by every warm ``simulate`` (0.05 to 0.1 s on 2 cores, MLIR's set-up included)."""
+    global _RADIUS
+    if _RADIUS is None:
+        import jax
+
+        from .._models.relative.translation import follower_radius
+        from .._programs import cached_program
+
+        _RADIUS = cached_program(jax.jit(follower_radius), "trajectory.follower_radius")
+    return _RADIUS
+
+
+_RADIUS = None
