@@ -124,12 +124,55 @@ def test_a_figure_made_ahead_draws_the_same_file_and_the_png_is_savefigs_drawing
     image = Image.open(io.BytesIO(png))
     assert image.mode == "RGB" and image.info["dpi"] == pytest.approx((_draw.DPI, _draw.DPI), abs=0.05)  # per metre
     fig = _draw._new_figure(kind, 2, _draw.DPI)
-    _draw.BUILDERS[kind](**kwargs, fig=fig)
+    _draw.BUILDERS[kind](**kwargs, fig=fig, tight=False)
+    _draw.checked_pixels(fig)  # as render lays it out
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=_draw.DPI)  # matplotlib's own PNG of the same figure: RGBA, opaque
     theirs = np.asarray(Image.open(buf))
     assert theirs.shape[:2] == (image.height, image.width) and np.all(theirs[..., 3] == 255)
     assert np.array_equal(np.asarray(image), theirs[..., :3])
+
+
+def _texts_fit(fig) -> bool:
+    """``_draw._fits`` of ``fig`` drawn as it is now."""
+    from formation_jax.plots import _draw
+
+    fig.canvas.draw()
+    return _draw._fits(fig)
+
+
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("kind", ["translation", "rotation", "roe", "envelopes", "scatter"])
+def test_a_figure_whose_texts_do_not_fit_its_usual_margins_is_laid_out_tight(kind, n):
+    """``render`` draws with the usual margins (``_draw.MARGINS``) and checks the drawing. One follower's figures
+    fit them; a title of three lines does not, and the figure is then laid out by ``tight_layout``, where it fits
+    (as every figure does once ``render`` has laid it out)."""
+    from formation_jax.plots import _draw
+
+    usual = _every_kind(n)[kind]
+    for kwargs, fits in ((usual, True if n == 1 else None), ({**usual, "title": "one\ntwo\nthree"}, False)):
+        fig = _draw._new_figure(kind, n, _draw.DPI)
+        _draw.BUILDERS[kind](**kwargs, fig=fig, tight=False)
+        assert fits is None or _texts_fit(fig) == fits
+        _draw.checked_pixels(fig)
+        assert _texts_fit(fig)
+        _draw._pyplot().close(fig)
+
+
+def test_the_check_sees_texts_outside_the_figure_or_over_another_panel():
+    from formation_jax.plots import _draw
+
+    plt = _draw._pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(6, 3))
+    a.set_ylabel("y")
+    b.set_ylabel("a label")
+    fig.subplots_adjust(left=0.2, right=0.95, wspace=0.4)
+    assert _texts_fit(fig)
+    fig.subplots_adjust(wspace=0.01)  # b's tick labels and label over a
+    assert not _texts_fit(fig)
+    fig.subplots_adjust(left=0.0, wspace=0.4)  # a's off the figure
+    assert not _texts_fit(fig)
+    plt.close(fig)
 
 
 def test_children_make_their_figures_ahead_and_draw_the_same_files(tmp_path):

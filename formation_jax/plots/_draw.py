@@ -17,6 +17,7 @@ import os
 import pickle
 import struct
 import sys
+import textwrap
 
 import numpy as np
 
@@ -37,6 +38,68 @@ def _tight(fig) -> None:
     (a fifth of a figure's time), to the same pixels."""
     fig.tight_layout()
     fig.set_layout_engine(None)
+
+
+MARGINS = {"translation": (1.1, 0.15, 0.58, 0.68, 0.25, 0.14), "rotation": (1.1, 0.15, 0.58, 0.68, 0.2, 0.1),
+           "roe": (0.95, 0.15, 0.58, 0.68, 0.3, 0.2), "envelopes": (0.85, 0.15, 0.58, 0.55, 0.2, 0.1),
+           "scatter": (0.75, 0.15, 0.58, 0.52, 0.25, 0.2)}
+"""Each figure's usual layout: left, right, bottom and top margins [in], then matplotlib's ``wspace`` and ``hspace``
+(fractions of a panel). ``tight_layout`` gives about these for the seed scenario and the tests' figures, with
+room added. :func:`render` draws a figure so, checks it (:func:`_fits`) and lays it out with ``tight_layout`` only
+where a text does not fit (a tick label wider than usual, say): the same check in a tenth of the time."""
+
+
+def _lay_out(fig, kind: str, tight: bool) -> None:
+    """``tight_layout`` (:func:`_tight`), or with ``tight=False`` the usual margins of ``kind`` (:data:`MARGINS`),
+    for a figure :func:`render` checks once drawn."""
+    if tight:
+        _tight(fig)
+        return
+    left, right, bottom, top, wspace, hspace = MARGINS[kind]
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height, top=1.0 - top / height,
+                        wspace=wspace, hspace=hspace)
+
+
+def _overlap(a, b):
+    """Whether boxes ``a`` and ``b`` (``[..., x0, y0, x1, y1]``) share interior points, elementwise."""
+    return (a[..., 0] < b[..., 2]) & (b[..., 0] < a[..., 2]) & (a[..., 1] < b[..., 3]) & (b[..., 1] < a[..., 3])
+
+
+def _fits(fig) -> bool:
+    """Whether every text of the drawn figure (tick labels, axis labels, offsets, titles, the suptitle) lies inside
+    it, off every other panel and off the other panels' texts: what ``tight_layout`` would ensure, read from the
+    draw itself (tick labels, placed and measured by it). False where it cannot tell."""
+    try:
+        renderer = fig.canvas.get_renderer()
+        boxes, owner = [], []
+        for k, ax in enumerate(fig.axes):
+            texts = [ax.title, ax.xaxis.label, ax.yaxis.label, ax.xaxis.offsetText, ax.yaxis.offsetText]
+            for axis in (ax.xaxis, ax.yaxis):
+                lo, hi = sorted(axis.get_view_interval())
+                slack = 1e-10 * max(abs(lo), abs(hi), hi - lo)
+                for tick in (*axis.majorTicks, *axis.minorTicks):  # those drawn: labelled, and in the view
+                    if lo - slack <= tick.get_loc() <= hi + slack:
+                        texts += [tick.label1, tick.label2]
+            for text in texts:
+                if text.get_visible() and text.get_text():
+                    boxes.append(text.get_window_extent(renderer).extents)
+                    owner.append(k)
+        suptitle = getattr(fig, "_suptitle", None)
+        if suptitle is not None and suptitle.get_visible() and suptitle.get_text():
+            boxes.append(suptitle.get_window_extent(renderer).extents)
+            owner.append(-1)
+        b, owner = np.asarray(boxes, dtype=float), np.asarray(owner)
+        width, height = fig.bbox.width, fig.bbox.height
+        if b[:, 0].min() < -0.5 or b[:, 1].min() < -0.5 or b[:, 2].max() > width + 0.5 or b[:, 3].max() > height + 0.5:
+            return False
+        panels = np.asarray([ax.bbox.extents for ax in fig.axes], dtype=float)
+        others = owner[:, None] != np.arange(len(panels))[None, :]
+        if np.any(_overlap(b[:, None], panels[None]) & others):
+            return False
+        return not np.any(_overlap(b[:, None], b[None]) & (owner[:, None] != owner[None, :]))
+    except Exception:
+        return False
 
 
 def _new_figure(kind: str, followers: int = 1, dpi: float | None = None):
@@ -115,7 +178,7 @@ def _three_panels(axes_row, t, data, labels, ylabel_fmt, follower_labels):
         ax.grid(True, alpha=0.3)
 
 
-def translation(t, p, v, title=None, target_position=None, fig=None):
+def translation(t, p, v, title=None, target_position=None, fig=None, tight=True):
     """Relative position and velocity (LVLH), (T, n, 3) each, over the times ``t`` (seed 002 Fig. 3); into the
     six axes of ``fig`` when given."""
     t, tlabel = time_axis(t)
@@ -135,11 +198,11 @@ def translation(t, p, v, title=None, target_position=None, fig=None):
     if n > 1:
         axes[0, 0].legend(fontsize="small")
     fig.suptitle(title or "Relative translation of the follower(s) in the leader's LVLH frame")
-    _tight(fig)
+    _lay_out(fig, "translation", tight)
     return fig
 
 
-def rotation(t, q, euler_deg, w, title=None, target_attitude=None, fig=None):
+def rotation(t, q, euler_deg, w, title=None, target_attitude=None, fig=None, tight=True):
     """Relative attitude (quaternions (T, n, 4), sign-continuous, and roll-pitch-yaw in degrees (T, n, 3)) and
     angular velocity (T, n, 3) over the times ``t`` (seed 002 Fig. 4); into the three axes of ``fig`` when
     given."""
@@ -170,7 +233,7 @@ def rotation(t, q, euler_deg, w, title=None, target_attitude=None, fig=None):
         ax.legend(fontsize="small", ncol=4)
     axes[0].set_title("relative attitude (follower body relative to leader body) and angular velocity")
     fig.suptitle(title or "Relative rotation of the follower(s)")
-    _tight(fig)
+    _lay_out(fig, "rotation", tight)
     return fig
 
 
@@ -192,7 +255,7 @@ def _vector_panel(ax, xy, names, xlabel, ylabel, title):
     ax.grid(True, alpha=0.3)
 
 
-def roe(t, d, margin, title=None, fig=None):
+def roe(t, d, margin, title=None, fig=None, tight=True):
     """Relative orbital elements ``d`` (T, n, 6; metres) and the passive-safety margin (T, n) over ``t``: the e
     and i vectors in square panels, the margin over time; into the three axes of ``fig`` when given."""
     t, tlabel = time_axis(t)
@@ -210,11 +273,11 @@ def roe(t, d, margin, title=None, fig=None):
     ax_m.grid(True, alpha=0.3)
     ax_e.legend(fontsize="small")
     fig.suptitle(title or "Relative orbital elements of the follower(s)")
-    _tight(fig)
+    _lay_out(fig, "roe", tight)
     return fig
 
 
-def envelopes(t, p5, p50, p95, mean, solved, title=None, fig=None):
+def envelopes(t, p5, p50, p95, mean, solved, title=None, fig=None, tight=True):
     """Monte Carlo position errors over ``t``, (T, n) each: the 5-95 % band, median and mean per follower
     (log scale), of ``solved`` samples; into the n axes of ``fig`` when given."""
     t, tlabel = time_axis(t)
@@ -233,11 +296,11 @@ def envelopes(t, p5, p50, p95, mean, solved, title=None, fig=None):
     axes[-1, 0].set_xlabel(tlabel)
     fig.suptitle(title or f"Dispersion of the relative position about the nominal trajectory ({solved} solved "
                           "samples)")
-    _tight(fig)
+    _lay_out(fig, "envelopes", tight)
     return fig
 
 
-def scatter(dp, p_nominal, t_final, title=None, fig=None):
+def scatter(dp, p_nominal, t_final, title=None, fig=None, tight=True):
     """Final relative positions of the solved samples as offsets ``dp`` (S, n, 3) from the nominal final
     position ``p_nominal`` (n, 3), three LVLH projections; into the three axes of ``fig`` when given."""
     n = p_nominal.shape[0]
@@ -256,9 +319,10 @@ def scatter(dp, p_nominal, t_final, title=None, fig=None):
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize="small")
     nominal = "; ".join(f"[{', '.join(f'{x:.6g}' for x in p_nominal[j])}] m" for j in range(n))
-    fig.suptitle(title or f"Final relative position in LVLH at t = {float(t_final):g} s about the nominal "
-                          f"{nominal} ({dp.shape[0]} solved samples)")
-    _tight(fig)
+    default = (f"Final relative position in LVLH at t = {float(t_final):g} s about the nominal {nominal} "
+               f"({dp.shape[0]} solved samples)")
+    fig.suptitle(title or "\n".join(textwrap.wrap(default, 150)))  # one nominal position per follower: wrapped
+    _lay_out(fig, "scatter", tight)
     return fig
 
 
@@ -266,16 +330,32 @@ BUILDERS = {"translation": translation, "rotation": rotation, "roe": roe, "envel
             "scatter": scatter}
 
 
-def png_bytes(fig) -> bytes:
-    """``fig`` as a PNG at :data:`DPI`: drawn by ``savefig`` (its colours and settings), encoded here, as RGB where
-    the drawing is opaque (the figures are: a fifth less time to encode than RGBA, and a tenth smaller files)."""
-    import matplotlib
-    from PIL import Image, PngImagePlugin
-
+def _pixels(fig):
+    """``fig`` drawn by ``savefig`` (its colours and settings) at :data:`DPI`: (H, W, 4) uint8."""
     buf = io.BytesIO()
     fig.savefig(buf, format="rgba", dpi=DPI)  # the pixels, row by row, as savefig draws them for a PNG
     width = int(fig.get_figwidth() * DPI)  # what the Agg canvas is at this resolution (its int of the width)
-    rgba = np.frombuffer(buf.getbuffer(), np.uint8).reshape(-1, width, 4)
+    return np.frombuffer(buf.getbuffer(), np.uint8).reshape(-1, width, 4)
+
+
+def checked_pixels(fig):
+    """The pixels of ``fig``, laid out with its usual margins (``tight=False``), drawn and checked (:func:`_fits`);
+    where a text does not fit, laid out with ``tight_layout`` and drawn again."""
+    rgba = _pixels(fig)
+    if not _fits(fig):
+        _tight(fig)
+        rgba = _pixels(fig)
+    return rgba
+
+
+def png_bytes(fig, rgba=None) -> bytes:
+    """``fig`` as a PNG at :data:`DPI` (``rgba``: its pixels, :func:`_pixels`, where already drawn), encoded here,
+    as RGB where the drawing is opaque (the figures are: a fifth less time to encode than RGBA, and a tenth smaller
+    files)."""
+    import matplotlib
+    from PIL import Image, PngImagePlugin
+
+    rgba = _pixels(fig) if rgba is None else rgba
     image = Image.fromarray(rgba[..., :3] if np.all(rgba[..., 3] == 255) else rgba)
     info = PngImagePlugin.PngInfo()  # what matplotlib's own PNGs say
     info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
@@ -289,8 +369,8 @@ def render(kind: str, kwargs: dict, fig=None) -> bytes:
     figure made ahead (:func:`prepare`), else made here."""
     fig = _new_figure(kind, followers_of(kind, kwargs), DPI) if fig is None else fig
     try:
-        BUILDERS[kind](**kwargs, fig=fig)
-        return png_bytes(fig)
+        BUILDERS[kind](**kwargs, fig=fig, tight=False)  # the usual margins (MARGINS), checked once drawn
+        return png_bytes(fig, checked_pixels(fig))
     finally:
         _pyplot().close(fig)
 
