@@ -55,13 +55,21 @@ def first(tmp_path_factory):
     return tmp, cache, csv, entries(cache), programs(cache)
 
 
+def solve_program(cache, traced):
+    """The solve's traced program and its executable among those kept (its StableHLO is the largest)."""
+    exported = max((name for name in traced if name.endswith(".exported")),
+                   key=lambda name: (cache / "programs" / name).stat().st_size)
+    (kept,) = [name for name in traced if name.endswith(".xla") and name.startswith(exported.removesuffix("exported"))]
+    return exported, kept
+
+
 def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
     tmp, cache, csv, before, traced = first
     # the simulation's own program is kept, traced and compiled, not only small helpers: no figures, so the solve
-    # alone, its StableHLO and its executable for this processor
-    exported, kept = sorted(traced, key=lambda name: not name.endswith(".exported"))
-    assert len(traced) == 2 and exported.endswith(".exported") and kept.endswith(".xla"), traced
-    assert kept.startswith(exported.removesuffix("exported"))
+    # and the check that no follower is below the surface (Trajectory.follower_radius), each with its StableHLO and
+    # its executable for this processor
+    assert len(traced) == 4 and sorted(name.rsplit(".", 1)[1] for name in traced) == ["exported"] * 2 + ["xla"] * 2
+    exported, kept = solve_program(cache, traced)
     assert (cache / "programs" / exported).stat().st_size > 50_000  # the whole solve's StableHLO
     assert (cache / "programs" / kept).stat().st_size > 100_000  # and its machine code
     assert any(name.startswith("jit_call-") for name in before), before  # also in JAX's compilation cache
@@ -137,7 +145,7 @@ def test_an_executable_in_jaxs_cache_is_compiled_here_once_and_kept(first):
     executable, serialized again, fails when run: it is compiled here instead, outside that cache, and kept, so the
     next run loads it (and runs it: the same bytes) without lowering it or reading JAX's cache."""
     tmp, cache, csv, before, traced = first
-    (kept,) = [name for name in traced if name.endswith(".xla")]
+    _, kept = solve_program(cache, traced)
     (cache / "programs" / kept).unlink()
     out, r = run(tmp, cache)
     assert out == csv and (cache / "programs" / kept).exists(), r.stderr
