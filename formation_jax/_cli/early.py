@@ -19,8 +19,9 @@ import os
 import subprocess
 import sys
 
-FIGURES = {"simulate": 3, "montecarlo": 2}
-"""The figures each subcommand draws: one child each (:func:`children_for`)."""
+FIGURES = {"simulate": ("translation", "rotation", "roe"), "montecarlo": ("scatter", "envelopes")}
+"""The figures each subcommand draws, by kind (:data:`formation_jax.plots._draw.BUILDERS`) in the order it sends
+them: one child each (:func:`children_for`), each told its kind ahead (``FigureProcess.prepare``)."""
 MAX_CHILDREN = 3
 """At most this many figure processes for one command."""
 
@@ -120,7 +121,7 @@ def start() -> None:
         from .._cache import cache_directory
 
         cache = None if "--no-cache" in argv[1:] else cache_directory()
-        children = children_for(FIGURES[argv[0]], usable_cores())
+        children = children_for(len(FIGURES[argv[0]]), usable_cores())
         if children > 1 and not forks():  # no fork: one process each, which the command starts as before
             return
         siblings = children - 1

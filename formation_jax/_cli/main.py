@@ -92,8 +92,8 @@ def _simulate(args) -> int:
     if not args.no_plots:  # the figure processes import matplotlib while this one solves
         from ..plots._process import start_for_command
 
-        start_for_command(args, early.usable_cores(), early.FIGURES["simulate"]).prepare(
-            ("translation", "rotation", "roe"), scenario.followers.count)  # the figures below, in their order
+        kinds = early.FIGURES["simulate"]  # the figures below, in their order
+        start_for_command(args, early.usable_cores(), len(kinds)).prepare(kinds, scenario.followers.count)
     progress = None
     if args.progress and not args.no_progress:  # simulated seconds and orbits
         import math

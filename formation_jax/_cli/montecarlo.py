@@ -133,8 +133,9 @@ def run(args) -> int:
         from ..plots._process import start_for_command
         from ..plots.montecarlo import montecarlo_figures
 
-        figure_process = start_for_command(args, usable_cores(), FIGURES["montecarlo"])
-        figure_process.prepare(("scatter", "envelopes"), scenario.followers.count)  # in the order they are sent
+        kinds = FIGURES["montecarlo"]  # in the order they are sent
+        figure_process = start_for_command(args, usable_cores(), len(kinds))
+        figure_process.prepare(kinds, scenario.followers.count)
 
         def solved(samples):  # the scatter needs no statistics: drawn while they are computed and the npz written
             scatter = montecarlo_figures(samples, args.plots, kinds=("scatter",))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 
 import equinox as eqx
@@ -142,19 +143,15 @@ def read_csv(path) -> dict[str, np.ndarray]:
     }
 
 
+@functools.cache
 def _follower_radius():
     """:func:`formation_jax._models.relative.translation.follower_radius` as one jitted program, kept by the commands
-    (:mod:`formation_jax._programs`): called on arrays op by op, its square root alone would be lowered and looked
-    up in the compilation cache by every warm ``simulate`` (0.05 to 0.1 s on 2 cores, MLIR's set-up included)."""
-    global _RADIUS
-    if _RADIUS is None:
-        import jax
+    (:mod:`formation_jax._programs`), built on first use so that ``_io`` imports no model when it is imported: called
+    on arrays op by op, its square root alone would be lowered and looked up in the compilation cache by every warm
+    ``simulate`` (0.05 to 0.1 s on 2 cores, MLIR's set-up included)."""
+    import jax
 
-        from .._models.relative.translation import follower_radius
-        from .._programs import cached_program
+    from .._models.relative.translation import follower_radius
+    from .._programs import cached_program
 
-        _RADIUS = cached_program(jax.jit(follower_radius), "trajectory.follower_radius")
-    return _RADIUS
-
-
-_RADIUS = None
+    return cached_program(jax.jit(follower_radius), "trajectory.follower_radius")

@@ -46,7 +46,8 @@ MARGINS = {"translation": (1.1, 0.15, 0.58, 0.68, 0.25, 0.14), "rotation": (1.1,
 """Each figure's usual layout: left, right, bottom and top margins [in], then matplotlib's ``wspace`` and ``hspace``
 (fractions of a panel). ``tight_layout`` gives about these for the seed scenario and the tests' figures, with
 room added. :func:`render` draws a figure so, checks it (:func:`_fits`) and lays it out with ``tight_layout`` only
-where a text does not fit (a tick label wider than usual, say): the same check in a tenth of the time."""
+where a text does not fit (a tick label wider than usual, say): every text still inside the figure and off the
+others, as with ``tight_layout`` alone, for a tenth of its time where the usual margins fit."""
 
 
 def _lay_out(fig, kind: str, tight: bool) -> None:
