@@ -210,6 +210,32 @@ def test_a_diffrax_adjoint_dispatched_by_the_package_and_batched_through_simulat
     assert not np.allclose(batch[0], batch[1], rtol=1e-3)
 
 
+def test_tune_takes_any_optax_optimizer(scenario):
+    r"""The default optimizer is Adam at the scenario's learning rate, started from a kept program (``_start``:
+    the log-gains and the state ``optax.adam`` itself starts from); any optax transformation may replace it, with
+    its own state: one step of plain gradient descent is $\theta - \alpha\,\partial J/\partial\theta$ on the
+    log-gains."""
+    import optax
+
+    from formation_jax._campaigns.tuning import _loss, _start
+
+    kp, kd = scenario.control.kp, scenario.control.kd
+    theta, state = _start(kp, kd)
+    np.testing.assert_array_equal(theta, np.stack([np.log(kp), np.log(kd)]))
+    expected = optax.adam(float(scenario.tuning.learning_rate)).init(theta)
+    assert jax.tree.structure(state) == jax.tree.structure(expected)
+    for got, want in zip(jax.tree.leaves(state), jax.tree.leaves(expected), strict=True):
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+    alpha = 0.05
+    tuned, history = fj.tune(scenario, steps=1, progress=False, optimizer=optax.sgd(alpha))
+    J, g = eqx.filter_jit(jax.value_and_grad(_loss))(theta, scenario, None, None)
+    np.testing.assert_allclose(history[0], J, rtol=1e-12)
+    new = np.asarray(theta) - alpha * np.asarray(g)
+    np.testing.assert_allclose(tuned.control.kp, np.exp(new[0]), rtol=1e-12)
+    np.testing.assert_allclose(tuned.control.kd, np.exp(new[1]), rtol=1e-12)
+    assert np.max(np.abs(alpha * np.asarray(g))) > 1e-6  # the step moved the gains
+
+
 def test_tune_stores_more_steps_when_a_gradient_needs_them(scenario):
     """A ``DiscreteAdjoint`` too small for the horizon: ``tune`` stores four times as many steps and takes the step
     again, with the result of starting with that many (the same compiled program: equal). Once only, and

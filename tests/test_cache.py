@@ -73,10 +73,11 @@ def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
     assert (cache / "programs" / exported).stat().st_size > 50_000  # the whole solve's StableHLO
     assert (cache / "programs" / kept).stat().st_size > 100_000  # and its machine code
     assert any(name.startswith("jit_call-") for name in before), before  # also in JAX's compilation cache
-    again, _ = run(tmp, cache)
+    again, r = run(tmp, cache, env_extra={"JAX_LOG_COMPILES": "1"})
     assert again == csv
     assert entries(cache) == before  # nothing new was compiled (a miss writes a new entry)
     assert programs(cache) == traced  # nor traced
+    assert "Compiling " not in r.stderr, r.stderr  # nor lowered: not even a single operation, a cache hit or not
 
 
 def test_a_kept_executable_is_run_without_lapack_or_the_compilation_cache(first):
@@ -321,6 +322,7 @@ def test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error(tmp_path):
 
     outs = []
     for name in ("a", "b"):
+        env["JAX_LOG_COMPILES"] = "1" if name == "b" else "0"
         r = command("tune", str(scenario), "--out", str(tmp_path / f"{name}.toml"), "--steps", "1", "--no-progress")
         assert r.returncode == 0, r.stderr[-3000:]
         outs.append((tmp_path / f"{name}.toml").read_bytes())
@@ -328,6 +330,8 @@ def test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error(tmp_path):
             compiled = entries(cache)
     assert outs[0] == outs[1]
     assert entries(cache) == compiled  # the second run compiled nothing
+    assert "Compiling " not in r.stderr, r.stderr[-3000:]  # nor lowered a single operation (its loop's ends kept)
+    env.pop("JAX_LOG_COMPILES")
     failing = tmp_path / "failing.toml"
     failing.write_text(text.replace("[simulation]", "[simulation]\nmax_steps = 5"))
     # tune with no step still checks the cost of the gains it writes; cost then finds the same program cached

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._programs import cached_program
 from .._scenario import Scenario, Tuning, _require_x64
@@ -68,6 +69,22 @@ def _step(theta, opt_state, learning_rate, optimizer, scenario: Scenario, batch:
 _step_cached = cached_program(_step, "tune.step")
 
 
+@jax.jit
+def _start(kp, kd):
+    """The log-gains ``theta`` (2, 6) of ``kp``, ``kd`` and Adam's state before the first step (whatever its
+    learning rate: a constant rate keeps no state of its own), as one kept program: op by op, each of its five
+    operations would be lowered and looked up in the compilation cache by every ``tune`` command."""
+    import optax
+
+    theta = jnp.stack([jnp.log(kp), jnp.log(kd)])
+    with jax.numpy_dtype_promotion("standard"):  # optax's int32 step count, as in _step
+        return theta, optax.adam(0.0).init(theta)
+
+
+_start_cached = cached_program(_start, "tune.start")
+_gains_cached = cached_program(jax.jit(lambda theta: (jnp.exp(theta[0]), jnp.exp(theta[1]))), "tune.gains")
+
+
 def _more_steps(adjoint, scenario: Scenario, err: Exception) -> DiscreteAdjoint:
     """``adjoint`` (None: :func:`tracking_cost`'s default) storing four times as many steps, at most the scenario's
     solver limit, if ``err`` says its differentiated solve ran out of stored steps; else ``err`` again."""
@@ -113,22 +130,18 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
     samples = cfg.samples if samples is None else samples
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
-    import optax
-
-    custom = optimizer
-    optimizer = optax.adam(learning_rate) if optimizer is None else optimizer
-
     if dispersed is None and scenario.montecarlo is not None:
         dispersed = dispersed_scenarios
     batch = dispersed(scenario, samples) if (dispersed is not None and samples > 1) else None
-    lr = jnp.asarray(learning_rate, dtype=jnp.float64)
+    lr = np.asarray(learning_rate, dtype=np.float64)  # an argument of the step's program, not an operation
 
     def step(theta, opt_state):
-        return _step_cached(theta, opt_state, lr, custom, scenario, batch, adjoint)
+        return _step_cached(theta, opt_state, lr, optimizer, scenario, batch, adjoint)
 
-    theta = jnp.stack([jnp.log(scenario.control.kp), jnp.log(scenario.control.kd)])
-    with jax.numpy_dtype_promotion("standard"):
-        opt_state = optimizer.init(theta)
+    theta, opt_state = _start_cached(scenario.control.kp, scenario.control.kd)
+    if optimizer is not None:  # Adam's state is _start's
+        with jax.numpy_dtype_promotion("standard"):
+            opt_state = optimizer.init(theta)
     history = []
     it = range(steps)
     bar = None
@@ -156,6 +169,6 @@ def tune(scenario: Scenario, *, steps: int | None = None, learning_rate: float |
             bar.set_postfix(J=f"{J:.6g}")
         if callback is not None:
             callback(k, J)
-    tuned = with_gains(scenario, jnp.exp(theta[0]), jnp.exp(theta[1]))
+    tuned = with_gains(scenario, *_gains_cached(theta))
     history.append(float(tracking_cost_program(tuned)))
     return tuned, history
