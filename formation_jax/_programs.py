@@ -105,7 +105,7 @@ class _Entry:
     """One traced program in this process: the jitted call of the deserialized program, the output tree and, once
     made or read back, its executable (:meth:`executable`)."""
 
-    def __init__(self, exported, out_tree, key: str, lapack: bool):
+    def __init__(self, exported, out_tree, key: str, lapack: bool, traced_fn=None):
         import jax
         import numpy as np
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -121,7 +121,23 @@ class _Entry:
         self.args = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.in_avals]
         self.out_tree = out_tree
         self.key, self.lapack = key, lapack
+        # the function just traced for the export (this process made the entry): lowered again from its trace,
+        # which JAX keeps, rather than from the deserialized program (inlining the exported module costs up to
+        # three times as much: 1.9 s against 0.6 s for a Monte Carlo chunk on 2 cores)
+        self.traced_fn = traced_fn
         self.compiled = None
+
+    def lowered(self):
+        """The program lowered for this process's devices: from the function traced for the export where this
+        process traced it, else from the deserialized program."""
+        import jax
+
+        if self.traced_fn is not None:
+            try:
+                return jax.jit(self.traced_fn, in_shardings=self.sharding).trace(*self.args).lower()
+            except Exception:  # only a shortcut: the deserialized program lowers the same computation
+                pass
+        return self.call.lower(*self.args)
 
     def executable(self):
         """The program's executable: read back whole from the cache where it is kept there (:func:`_read_executable`:
@@ -134,7 +150,7 @@ class _Entry:
             compiled = _read_executable(self)
             if compiled is None:
                 hits = _cache_hits()
-                compiled = self.call.lower(*self.args).compile()
+                compiled = self.lowered().compile()
                 if _cache_hits() != hits:  # read back from JAX's cache: serialized again, it would fail when run
                     here = _compile_here(self)
                     if here is not None:
@@ -282,7 +298,7 @@ def _export(key: str, fn, leaves, treedef, where, dynamic) -> _Entry | None:
             pickle.dump((blob, box["skeleton"]), fh, protocol=pickle.HIGHEST_PROTOCOL)
     except OSError as err:
         warnings.warn(f"formation-jax: traced program not kept ({err})", RuntimeWarning, stacklevel=3)
-    return _Entry(exported, box["tree"], key, _uses_lapack(blob))
+    return _Entry(exported, box["tree"], key, _uses_lapack(blob), traced_fn=flat)
 
 
 _HITS = threading.local()

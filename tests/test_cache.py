@@ -72,7 +72,9 @@ def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
     exported, kept = solve_program(cache, traced)
     assert (cache / "programs" / exported).stat().st_size > 50_000  # the whole solve's StableHLO
     assert (cache / "programs" / kept).stat().st_size > 100_000  # and its machine code
-    assert any(name.startswith("jit_call-") for name in before), before  # also in JAX's compilation cache
+    # also in JAX's compilation cache, compiled from the function traced for the export (its name): this run
+    # traced it, so it lowered it from that trace, not from the deserialized program
+    assert any(name.startswith("jit_flat-") for name in before), before
     again, r = run(tmp, cache, env_extra={"JAX_LOG_COMPILES": "1"})
     assert again == csv
     assert entries(cache) == before  # nothing new was compiled (a miss writes a new entry)
@@ -148,9 +150,16 @@ def test_an_executable_in_jaxs_cache_is_compiled_here_once_and_kept(first):
     tmp, cache, csv, before, traced = first
     _, kept = solve_program(cache, traced)
     (cache / "programs" / kept).unlink()
+    # the traced program read back and compiled: the same bytes, and its executable kept again and now also in
+    # JAX's compilation cache (the first run compiled the function it traced, under another name)
     out, r = run(tmp, cache)
     assert out == csv and (cache / "programs" / kept).exists(), r.stderr
-    assert entries(cache) == before  # compiled outside JAX's cache: nothing written there
+    with_call = entries(cache)
+    assert [name for name in with_call if name not in before and name.startswith("jit_call-")], with_call
+    (cache / "programs" / kept).unlink()
+    out, r = run(tmp, cache)
+    assert out == csv and (cache / "programs" / kept).exists(), r.stderr
+    assert entries(cache) == with_call  # compiled outside JAX's cache: nothing written there
     again, r = run(tmp, cache, env_extra={"JAX_LOG_COMPILES": "1"})
     assert again == csv, r.stderr
     assert "Persistent compilation cache hit for 'jit_call'" not in r.stderr  # the kept executable, loaded whole
