@@ -158,7 +158,7 @@ class _Entry:
                         _keep_executable(self, compiled)
                 else:
                     _keep_executable(self, compiled)
-            self.compiled = compiled
+            self.compiled, self.traced_fn = compiled, None  # the function closes over its first arguments
         return self.compiled
 
     def run(self, dynamic):
