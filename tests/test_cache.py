@@ -25,13 +25,13 @@ output_step_s = 60.0
 """
 
 
-def run(tmp_path, cache, *extra, env_extra=None):
+def run(tmp_path, cache, *extra, env_extra=None, text=SCENARIO):
     env = {**os.environ, "FORMATION_JAX_CACHE_DIR": str(cache)}
     env.pop("EQX_ON_ERROR", None)
     env.update(env_extra or {})
     out = tmp_path / f"run{len(list(tmp_path.glob('run*.csv')))}.csv"
     scenario = tmp_path / "s.toml"
-    scenario.write_text(SCENARIO)
+    scenario.write_text(text)
     r = subprocess.run([sys.executable, "-m", "formation_jax", "simulate", str(scenario), "--out", str(out),
                         "--no-plots", *extra], capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr
@@ -80,6 +80,22 @@ def test_second_run_compiles_nothing_and_writes_the_same_bytes(first):
     assert entries(cache) == before  # nothing new was compiled (a miss writes a new entry)
     assert programs(cache) == traced  # nor traced
     assert "Compiling " not in r.stderr, r.stderr  # nor lowered: not even a single operation, a cache hit or not
+
+
+def test_a_second_run_with_an_oem_lowers_nothing(tmp_path):
+    """``--oem`` turns the trajectory into ECI states (the leader's frame at every output time): kept too, so the
+    second run lowers no operation, and writes the same file."""
+    text = SCENARIO.replace("[orbit]", '[orbit]\nepoch = "2026-01-01T00:00:00Z"')
+    cache, oem = tmp_path / "cache", tmp_path / "f.oem"
+
+    def states():
+        return [line for line in oem.read_text().splitlines() if not line.startswith("CREATION_DATE")]
+
+    run(tmp_path, cache, "--oem", str(oem), text=text)
+    first = states()
+    _, r = run(tmp_path, cache, "--oem", str(oem), text=text, env_extra={"JAX_LOG_COMPILES": "1"})
+    assert "Compiling " not in r.stderr, r.stderr
+    assert states() == first and len(first) > 2 * 11  # a header and the 11 states of each of the two segments
 
 
 def test_a_kept_executable_is_run_without_lapack_or_the_compilation_cache(first):

@@ -76,12 +76,8 @@ class Trajectory(eqx.Module):
         """The followers' ECI positions and velocities (T, n, 3) [m, m/s] (conventions.md, "Epoch and inertial
         states"): $r_f = r_l + R_l^i p$, $v_f = v_l + R_l^i (v + \\omega_l\\times p)$, with LVLH the leader's
         (osculating) frame of ``r_l``, ``v_l``."""
-        import jax
-
-        from .._orbit.kepler import lvlh_matrix
-
         r_l, v_l = np.asarray(self.r_l), np.asarray(self.v_l)
-        R_l_i = np.swapaxes(np.asarray(jax.vmap(lvlh_matrix)(self.r_l, self.v_l)), -1, -2)  # (T, 3, 3): R_l^i
+        R_l_i = np.swapaxes(np.asarray(_lvlh_frames()(self.r_l, self.v_l)), -1, -2)  # (T, 3, 3): R_l^i
         p, v = np.asarray(self.p), np.asarray(self.v)
         dv = v + np.cross(np.asarray(self.omega_l)[:, None, :], p)
         return (r_l[:, None] + np.einsum("tij,tnj->tni", R_l_i, p),
@@ -155,3 +151,15 @@ def _follower_radius():
     from .._programs import cached_program
 
     return cached_program(jax.jit(follower_radius), "trajectory.follower_radius")
+
+
+@functools.cache
+def _lvlh_frames():
+    """:func:`formation_jax._orbit.kepler.lvlh_matrix` over the output times, as one kept program (as
+    :func:`_follower_radius`): op by op, ``simulate --oem`` lowered seven single operations in every warm run."""
+    import jax
+
+    from .._orbit.kepler import lvlh_matrix
+    from .._programs import cached_program
+
+    return cached_program(jax.jit(jax.vmap(lvlh_matrix)), "trajectory.lvlh_frames")
