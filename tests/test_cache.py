@@ -338,6 +338,9 @@ def test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR",)}
     env.update(FORMATION_JAX_CACHE_DIR=str(cache), JAX_PLATFORMS="cpu")
     text = open(EXAMPLE).read().replace("horizon_s = 3000.0", "horizon_s = 300.0")
+    # averaged over two dispersed samples: the batch's draws are a kept program too
+    text = text.replace("samples = 16", "samples = 2") + (
+        '\n[montecarlo]\nsamples = 4\nseed = 3\n[montecarlo.dispersion]\nposition_m = [5.0, 5.0, 5.0]\n')
     scenario = tmp_path / "tuning.toml"
     scenario.write_text(text)
 

@@ -36,11 +36,21 @@ def with_gains(scenario: Scenario, kp, kd) -> Scenario:
 def dispersed_scenarios(scenario: Scenario, samples: int) -> Scenario:
     """The first ``samples`` Monte Carlo samples of ``scenario``'s ``[montecarlo]`` dispersions, stacked along
     a leading axis (sample k as in :func:`formation_jax.monte_carlo`)."""
+    return _dispersed_cached(scenario, np.arange(samples))
+
+
+@eqx.filter_jit
+def _dispersed(scenario: Scenario, indices) -> Scenario:
+    """:func:`dispersed_scenarios` of the samples ``indices``, as one program (the commands keep it): op by op, a
+    ``tune`` with ``[montecarlo]`` lowered some ninety single operations in every run to draw its batch."""
     from .dispersion import draw_inputs, sample_key, with_inputs
 
     mc = scenario.montecarlo
-    keys = jax.vmap(lambda k: sample_key(mc.seed, k))(jnp.arange(samples))
+    keys = jax.vmap(lambda k: sample_key(mc.seed, k))(indices)
     return jax.vmap(lambda key: with_inputs(scenario, draw_inputs(scenario, mc.dispersion, key)))(keys)
+
+
+_dispersed_cached = cached_program(_dispersed, "tune.dispersed")
 
 
 def _loss(theta, scenario: Scenario, batch: Scenario | None, adjoint):
