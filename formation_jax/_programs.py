@@ -122,8 +122,8 @@ class _Entry:
         self.out_tree = out_tree
         self.key, self.lapack = key, lapack
         # the function just traced for the export (this process made the entry): lowered again from its trace,
-        # which JAX keeps, rather than from the deserialized program (inlining the exported module costs up to
-        # three times as much: 1.9 s against 0.6 s for a Monte Carlo chunk on 2 cores)
+        # which JAX keeps, rather than from the deserialized program (inlining the exported module costs
+        # two and a half times as much: 1.9 s against 0.75 s for a Monte Carlo chunk on 2 cores)
         self.traced_fn = traced_fn
         self.compiled = None
 
