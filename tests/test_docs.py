@@ -3,7 +3,10 @@ and the README stays a newcomer's page that starts with the two set-up commands.
 
 from __future__ import annotations
 
+import argparse
+import functools
 import importlib.util
+import math
 import os
 import re
 import subprocess
@@ -78,3 +81,358 @@ def test_readme_links_resolve():
     assert local, "the README links into docs/"
     missing = [t for t in local if not (ROOT / t).exists()]
     assert not missing, missing
+
+
+# ----------------------------------------------------------------------------------------------
+# What the pages say against what the code does (issue 30): the statements that can be checked mechanically.
+
+DOCS = ROOT / "docs"
+INDEX = DOCS / "index.md"
+GETTING_STARTED = DOCS / "getting-started.md"
+SNIPPET = re.compile(r'^--8<-- "([^":]+)(?::([a-z][-_0-9a-z]*))?"\s*$', re.MULTILINE)
+FEATURES_SNIPPET = '--8<-- "README.md:features"'
+
+
+def _snippet(path: str, section: str | None) -> str:
+    text = (ROOT / path).read_text(encoding="utf-8")
+    if section is None:
+        return text
+    m = re.search(rf"^[^\n]*--8<-- \[start:{section}\][^\n]*\n(.*?)^[^\n]*--8<-- \[end:{section}\]", text,
+                  re.S | re.M)
+    assert m, f"{path} has no snippet section {section!r}"
+    return m.group(1)
+
+
+def _page(path: Path) -> str:
+    """A page's markdown with its includes of README.md expanded, as mkdocs renders them. The whole files it
+    includes from elsewhere (``benchmarks/README.md``, the seed scenario) are left out: their flags are the
+    benchmark scripts'."""
+    def include(m):
+        return _snippet(m.group(1), m.group(2)) if m.group(1) == "README.md" else ""
+
+    return SNIPPET.sub(include, path.read_text(encoding="utf-8"))
+
+
+def _pages() -> dict[str, str]:
+    pages = {str(p.relative_to(ROOT)): _page(p) for p in sorted(DOCS.glob("*.md"))}
+    pages["README.md"] = README.read_text(encoding="utf-8")
+    return pages
+
+
+def _normalized(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _section(text: str, heading: str) -> str:
+    """The body of the ``## heading`` section (up to the next heading of level 2)."""
+    m = re.search(rf"^## {re.escape(heading)}\n(.*?)(?=^## |\Z)", text, re.S | re.M)
+    assert m, f"no section {heading!r}"
+    return m.group(1)
+
+
+def _paragraph(text: str, start: str) -> str:
+    i = text.index(start)
+    j = text.find("\n\n", i)
+    return text[i:] if j < 0 else text[i:j]
+
+
+@functools.cache
+def _commands() -> dict[str, argparse.ArgumentParser]:
+    """Each subcommand's parser, built as the command builds it (no command runs)."""
+    from formation_jax._cli.main import _build_parser
+
+    parser = _build_parser()
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(action.choices)
+
+
+def _option(command: str, option: str) -> argparse.Action | None:
+    return _commands()[command]._option_string_actions.get(option)
+
+
+# --- the CLI options a page mentions, each with the command (or other program) it is mentioned with ---------------
+
+OPTION = re.compile(r"(?<![\w-])--[a-z][a-z0-9]*(?:-[a-z0-9]+)*(?![\w])")  # not --xla_... (XLA_FLAGS) nor --8<--
+EXTERNAL = re.compile(r"(?<![\w/.-])(?:mkdocs|pip3?|pytest|ruff|python3? -m (?:pytest|pip|venv))(?![\w-])")
+SCRIPT = re.compile(r"(?<![\w/.-])((?:benchmarks|examples)/[\w/]+\.py)")
+CODE_SPAN = re.compile(r"`([^`]+)`")
+FENCE = re.compile(r"^\s*(```|~~~)")
+
+
+@functools.cache
+def _command_mention() -> re.Pattern:
+    subs = "|".join(map(re.escape, _commands()))
+    return re.compile(rf"(?<![\w/.$~-])(?:formation-jax|python3? -m formation_jax)(?:\s+({subs}))?(?![\w/\[-])")
+
+
+def _units(text: str) -> list[tuple[str, str]]:
+    """A page as (kind, text) in reading order: "code" (a line of a fenced block), "heading", "prose" (a
+    sentence, a list item's sentence or a table row). HTML comments are left out."""
+    units: list[tuple[str, str]] = []
+    para: list[str] = []
+
+    def flush():
+        if para:
+            joined = " ".join(line.strip() for line in para)
+            units.extend(("prose", s) for s in re.split(r"(?<=[.!?])\s+(?=[A-Z`(\[*])", joined))
+            para.clear()
+
+    code = False
+    text = re.sub(r"<!--.*?-->", "", text, flags=re.S)
+    for line in text.splitlines():
+        if FENCE.match(line):
+            flush()
+            code = not code
+        elif code:
+            units.append(("code", line))
+        elif not line.strip():
+            flush()
+        elif line.lstrip().startswith("#"):
+            flush()
+            units.append(("heading", line.strip()))
+        elif line.lstrip().startswith("|"):  # a table row
+            flush()
+            units.append(("prose", line.strip()))
+        else:
+            if re.match(r"\s*(?:[-*]|\d+\.) ", line):  # a list item starts a paragraph
+                flush()
+            para.append(line)
+    flush()
+    return units
+
+
+def _mentions(kind: str, text: str) -> tuple[list[tuple[int, tuple, bool]], list[tuple[int, str, int]]]:
+    """In one unit: the programs mentioned, as (position, context, strong), and the options, as (position,
+    option, end of its code span). A context is ("command", name), ("all",) (``formation-jax`` itself),
+    ("script", path) or ("external",). Strong mentions carry over to the following units; a bare subcommand name
+    in prose (`simulate`) holds only for its own sentence."""
+    spans = [(0, text)] if kind == "code" else [(m.start(1), m.group(1)) for m in CODE_SPAN.finditer(text)]
+    mentions, options = [], []
+    for start, span in spans:
+        for m in _command_mention().finditer(span):
+            mentions.append((start + m.start(), ("command", m.group(1)) if m.group(1) else ("all",), True))
+        for m in EXTERNAL.finditer(span):
+            mentions.append((start + m.start(), ("external",), True))
+        for m in SCRIPT.finditer(span):
+            mentions.append((start + m.start(), ("script", m.group(1)), True))
+        bare = re.fullmatch(rf"({'|'.join(_commands())})(?:\s+(?:--|\[|[A-Z]).*)?", span.strip())
+        if bare and kind != "code":
+            mentions.append((start, ("command", bare.group(1)), kind == "heading"))
+        end = start + len(span) + 1
+        options.extend((start + m.start(), m.group(0), end) for m in OPTION.finditer(span))
+    return sorted(mentions), options
+
+
+def _context(position: int, mentions, carried) -> list:
+    """The contexts an option (or a phrase) at ``position`` of a unit may belong to, the likeliest first: the
+    nearest mention before it in the unit, else the nearest after it, else the one carried from the units before.
+    A bare subcommand name (`simulate`) may be a noun ("`tune`'s gradient"): the carried context is a second
+    choice then."""
+    before = [(c, s) for p, c, s in mentions if p < position]
+    after = [(c, s) for p, c, s in mentions if p >= position]
+    near = before[-1] if before else after[0] if after else None
+    if near is None:
+        return [carried]
+    return [near[0]] if near[1] or carried is None or carried == near[0] else [near[0], carried]
+
+
+def _check_option(ctx, option: str, said: str | None) -> str | None:
+    """What is wrong with ``option`` in context ``ctx`` (None: nothing); ``said``: the default the page gives."""
+    if ctx is None:
+        return None if any(_option(c, option) for c in _commands()) else "no subcommand has it"
+    if ctx[0] == "external":
+        return None
+    if ctx[0] == "all":
+        return None if all(_option(c, option) for c in _commands()) else "not an option of every subcommand"
+    if ctx[0] == "script":
+        path = ROOT / ctx[1]
+        if not path.is_file():
+            return f"{ctx[1]} does not exist"
+        source = path.read_text(encoding="utf-8")
+        return None if f'"{option}"' in source or f"'{option}'" in source else f"{ctx[1]} has no such option"
+    action = _option(ctx[1], option)
+    if action is None:
+        return f"`formation-jax {ctx[1]}` has no such option"
+    if said is not None and not (isinstance(action.default, str)
+                                 and os.path.normpath(said) == os.path.normpath(action.default)):
+        return f"`formation-jax {ctx[1]}`'s default is {action.default!r}, the page says {said!r}"
+    return None
+
+
+def _option_problems(page: str, text: str) -> list[str]:
+    """Every option the page names that the command (or script) it is named with does not have; a default the
+    page gives (`--out`, default `x`) that is not the parser's; a progress bar said to be shown by a command whose
+    bar is opt-in (``--progress``, off by default) in a sentence that does not name ``--progress``."""
+    problems = []
+    carried = None
+    for kind, unit in _units(text):
+        mentions, options = _mentions(kind, unit)
+        for position, option, end in options:
+            said = re.match(r"\s*[,(]\s*\(?default:?\s+(?:`([^`]+)`|(the working folder))", unit[end:])
+            said = None if not said or option == "--help" else said.group(1) or "."
+            found = [_check_option(ctx, option, said) for ctx in _context(position, mentions, carried)]
+            if all(found):
+                problems.append(f"{page}: {option} in {unit.strip()[:100]!r}: {found[0]}")
+        if kind == "prose":
+            for m in re.finditer(r"\bshows?\b(?:(?!\. ).)*?\bprogress bar", unit):
+                ctx = _context(m.end(), mentions, carried)[0]
+                if ctx and ctx[0] == "command":
+                    opt_in = _option(ctx[1], "--progress")
+                    if opt_in is not None and opt_in.default is False and "`--progress`" not in unit:
+                        problems.append(f"{page}: {unit.strip()[:120]!r}: `formation-jax {ctx[1]}` shows its "
+                                        "progress bar only with --progress (off by default)")
+        strong = [c for _, c, s in mentions if s]
+        carried = strong[-1] if strong else carried
+    return problems
+
+
+def test_every_cli_option_in_the_docs_exists_with_its_command():
+    problems = [p for page, text in _pages().items() for p in _option_problems(page, text)]
+    assert not problems, "\n".join(problems)
+
+
+def test_the_option_check_catches_false_statements():
+    """The check above can fail: options a command lacks, a wrong default, and the old text of
+    getting-started.md, which said that `simulate` shows a progress bar."""
+    assert _option_problems("t", "```\nformation-jax simulate [--out FILE.csv] [--oem FILE.oem]\n```\n") == []
+    assert _option_problems("t", "`formation-jax tune` writes `--out`; `simulate --oem FILE.oem` an OEM.") == []
+    assert _option_problems("t", "`--no-cache` (every subcommand of `formation-jax`)") == []
+    assert _option_problems("t", "`benchmarks/gradients.py` runs it only at 50 s (`--backsolve-horizons`).") == []
+    false = [
+        "`formation-jax tune X.toml --progress`",
+        "`formation-jax simulate` writes the CSV (`--output`, default `./trajectory.csv`).",
+        "Without a scenario, `formation-jax simulate` runs the seed. It writes the trajectory CSV (`--out`, "
+        "default `./traj.csv`).",
+        "Every subcommand of `formation-jax` takes `--plots`.",
+        "`benchmarks/gradients.py` runs it only at 50 and 100 s (`--backsolve-horizon`).",
+        "Without a scenario, `formation-jax simulate` runs the seed.\n\nIt shows a progress bar while integrating "
+        "and prints where it wrote its files.",
+    ]
+    for text in false:
+        assert _option_problems("t", text), text
+
+
+# --- the index: the README's introduction and feature list, and every page of the site ---------------------------
+
+def _intro(text: str) -> str:
+    return _normalized(_paragraph(text, "It integrates the nonlinear relative translation"))
+
+
+def test_index_introduction_is_the_readme_s():
+    assert _intro(INDEX.read_text(encoding="utf-8")) == _intro(README.read_text(encoding="utf-8"))
+
+
+def test_overview_says_where_the_perturbations_act():
+    """The schema has `[perturbations] leader` (default false: the seed's Keplerian leader): the overview says
+    that the perturbations act on the followers and optionally on the leader, and that the model is exact for
+    both kinds of leader."""
+    kind, default = SCHEMA["perturbations"]["leader"]
+    assert (kind, default) == ("bool", False)
+    for path in (README, INDEX):
+        intro = _intro(path.read_text(encoding="utf-8"))
+        assert "drag on the followers, and optionally on the leader too" in intro, path.name
+        assert "exact for a Keplerian or a perturbed leader" in intro, path.name
+        assert "of every spacecraft" in intro, path.name
+
+
+def test_index_feature_list_is_the_readme_s(site):
+    index = INDEX.read_text(encoding="utf-8")
+    assert FEATURES_SNIPPET in _section(index, "What it does"), "docs/index.md includes README.md's feature list"
+    features = _snippet("README.md", "features")
+    assert _normalized(features) == _normalized(_section(README.read_text(encoding="utf-8"), "What it does")
+                                                .replace("<!-- --8<-- [start:features] -->", "")
+                                                .replace("<!-- --8<-- [end:features] -->", "")), \
+        "README.md's features section is its whole feature list"
+    leads = re.findall(r"^- \*\*(.+?)\*\*", features, re.MULTILINE)
+    assert len(leads) >= 5, leads
+    html = (site / "index.html").read_text(encoding="utf-8")
+    missing = [lead for lead in leads if f"<strong>{lead}</strong>" not in html]
+    assert not missing, f"the site's home page lacks the README's features {missing}"
+
+
+def test_index_links_every_page_of_the_site_in_nav_order():
+    nav = re.findall(r"^  - (.+?): (\S+\.md)$", (ROOT / "mkdocs.yml").read_text(encoding="utf-8"), re.MULTILINE)
+    assert nav[0][1] == "index.md"
+    table = re.findall(r"^\| \[(.+?)\]\((\S+\.md)\) \|", _section(INDEX.read_text(encoding="utf-8"),
+                                                                 "Where to read on"), re.MULTILINE)
+    assert table == nav[1:]
+
+
+# --- getting-started.md: the first simulation, the Python API, the XLA options, the notebooks ---------------------
+
+def test_getting_started_describes_the_seed_scenario_and_the_command_s_output():
+    import tomllib
+
+    from formation_jax._cli import early
+    from formation_jax._constants import MU_EARTH, R_EARTH
+    from formation_jax._io.trajectory import CSV_HEADER
+    from formation_jax.plots.roe import FIG_ROE
+    from formation_jax.plots.trajectory import FIG_ROTATION, FIG_TRANSLATION
+
+    text = GETTING_STARTED.read_text(encoding="utf-8")
+    first = _normalized(_section(text, "The first simulation"))
+    seed = tomllib.loads((ROOT / "formation_jax" / "data" / "seed_scenario.toml").read_text(encoding="utf-8"))
+    orbit, leader, (follower,), pert, simulation = (seed[k] for k in ("orbit", "leader", "followers",
+                                                                      "perturbations", "simulation"))
+    J = leader["inertia_kg_m2"]
+    # where the perturbations act: the seed's flags, and the schema's default for the leader
+    on = " and ".join(name for name, key in (("J2", "j2"), ("drag", "drag")) if pert.get(key, True))
+    leader_perturbed = pert.get("leader", SCHEMA["perturbations"]["leader"][1])
+    a = (R_EARTH + orbit["perigee_altitude_km"] * 1e3) / (1.0 - orbit["eccentricity"])
+    period = 2.0 * math.pi * math.sqrt(a**3 / MU_EARTH)
+    said = {
+        "the orbit": f"e = {orbit['eccentricity']:g}, i = {orbit['inclination_deg']:g} deg orbit with a "
+                     f"{orbit['perigee_altitude_km']:g} km perigee",
+        "the leader": f"mass of {leader['mass_kg']:g} kg and J = diag({J[0][0]:g}, {J[1][1]:g}, {J[2][2]:g}) kg m^2",
+        "the perturbations": f"{on} act on the follower "
+                             + ("and the leader" if leader_perturbed else "only and the leader is Keplerian"),
+        "the horizon": f"one orbit ({simulation['duration_s']:g} s)",
+        "the CSV header": f"`{CSV_HEADER}`",
+        **{f"the figure {name}": f"`{name}`" for name in (FIG_TRANSLATION, FIG_ROTATION, FIG_ROE)},
+    }
+    problems = [f"{what}: not {phrase!r}" for what, phrase in said.items() if phrase not in first]
+    assert not problems, "\n".join(problems)
+    assert abs(simulation["duration_s"] / period - 1.0) < 0.01, "one orbit"
+    assert follower["initial"]["position_m"] == [0.0, -10.0, 0.0] and "10 m behind it along-track" in first
+    if "of the same mass and inertia" in first:
+        assert (follower["mass_kg"], follower["inertia_kg_m2"]) == (leader["mass_kg"], J)
+    assert len(early.FIGURES["simulate"]) == 3 and "three figures" in _section(text, "Install and run the main job")
+
+
+def test_getting_started_gives_simulate_s_signature_and_defaults():
+    import inspect
+
+    from formation_jax._solve.simulate import simulate
+
+    text = GETTING_STARTED.read_text(encoding="utf-8")
+    parts = []
+    for p in inspect.signature(simulate).parameters.values():
+        if p.kind is inspect.Parameter.KEYWORD_ONLY and "*" not in parts:
+            parts.append("*")  # the keyword-only marker, before the first keyword-only parameter
+        parts.append(p.name if p.default is inspect.Parameter.empty else f"{p.name}={p.default!r}")
+    shown = f"simulate({', '.join(parts)})"
+    assert f"`{shown}`" in text
+    from formation_jax._solve.ode import DEFAULT_SOLVER, solve_ode
+
+    assert f"the default solver is `diffrax.{DEFAULT_SOLVER.__name__}()`" in text
+    assert "diffrax.RecursiveCheckpointAdjoint() if adjoint is None" in inspect.getsource(solve_ode)
+    assert "the default adjoint is `diffrax.RecursiveCheckpointAdjoint()`" in text
+
+
+def test_getting_started_names_the_xla_options_and_their_versions():
+    from formation_jax import _xla_flags as xf
+
+    text = _normalized(GETTING_STARTED.read_text(encoding="utf-8"))
+    assert f"`{xf.with_option('')}`" in text
+    assert f"`{xf.with_fusion_option('')}`" in text
+    version = "{}.{}".format
+    (lo, hi), (flo, fhi) = xf.MEASURED, xf.FUSION_MEASURED
+    assert f"the loop option on {version(*lo)} to {version(*hi)}" in text
+    assert f"the emitter option on {version(*flo)}" + ("" if flo == fhi else f" to {version(*fhi)}") in text
+    assert f"`{xf.OPT_OUT}=1` leaves `XLA_FLAGS` alone" in text
+
+
+def test_getting_started_lists_every_notebook():
+    listed = re.findall(r"^- `notebooks/(\S+\.ipynb)`", _section(GETTING_STARTED.read_text(encoding="utf-8"),
+                                                                 "Notebooks"), re.MULTILINE)
+    assert listed == sorted(p.name for p in (ROOT / "notebooks").glob("*.ipynb"))
