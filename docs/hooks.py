@@ -13,7 +13,8 @@ It also turns the Sphinx roles of the package's docstrings (``:func:`x```, ``:cl
 mkdocstrings leaves as text, into optional cross-references: a link where the name is documented, code otherwise.
 
 Registered in ``mkdocs.yml`` under ``hooks:``. ``tests/test_docs.py`` builds the site with ``--strict`` and checks
-that the scenario reference has every key of the schema.
+that the scenario reference has every key of the schema with its default, and that its notes say where the
+perturbations act (on the followers, and on the leader when ``perturbations.leader`` is on).
 """
 
 from __future__ import annotations
@@ -44,14 +45,19 @@ SECTION_ORDER = ("orbit", "leader", "followers", "followers.initial", "perturbat
 """The order of the sections on the page; sections of the schema not named here follow in the schema's order."""
 
 SECTION_NOTES = {
-    "orbit": "The leader's Keplerian orbit at t = 0. Exactly one of `perigee_altitude_km` and "
+    "orbit": "The leader's orbit at t = 0, as its Keplerian elements: the orbit it keeps by default, its osculating "
+             "elements at t = 0 when `perturbations.leader` is on. Exactly one of `perigee_altitude_km` and "
              "`semi_major_axis_km` (when neither is given, the perigee altitude takes the seed's 250 km).",
-    "leader": "The leader spacecraft. Its orbit is Keplerian: no perturbation acts on it.",
+    "leader": "The leader spacecraft. By default its orbit is Keplerian (the seed's case); with "
+              "`perturbations.leader = true` the enabled perturbations act on it too, with its own `drag_area_m2` "
+              "and `mass_kg` ([Concepts](concepts.md#the-perturbed-leader)).",
     "followers": "One table per follower, at least one; `follower` in the CSV is the 0-based index in the file's "
                  "order.",
     "followers.initial": "The follower's relative state at t = 0 (`shared/spec/conventions.md`): `position_m` and "
                          "`velocity_m_s`, or its relative orbital elements `roe_m`.",
-    "perturbations": "Perturbations on the followers only; the leader is Keplerian.",
+    "perturbations": "Perturbations on the followers, and on the leader too when `leader = true` (differential J2 "
+                     "and drag, LVLH the leader's osculating frame); by default (`leader = false`) the leader is "
+                     "Keplerian, as in the seed.",
     "simulation": "Horizon, output grid, tolerances and the equations integrated.",
     "control": "Optional: a controller for the follower inputs (see [Tuning and control](tuning.md)). The "
                "desired state is the same for every follower.",

@@ -322,10 +322,43 @@ def test_index_introduction_is_the_readme_s():
     assert _intro(INDEX.read_text(encoding="utf-8")) == _intro(README.read_text(encoding="utf-8"))
 
 
+# --- where the perturbations act: on the followers, and on the leader too with `[perturbations] leader = true` -----
+
+CONCEPTS = DOCS / "concepts.md"
+VALIDATION = DOCS / "validation.md"
+LEADER_PAGES = (README, INDEX, GETTING_STARTED, CONCEPTS, VALIDATION)
+"""The pages that say where the perturbations act (README.md, the overview, the first simulation, Concepts,
+Validation), scanned with the scenario reference the hooks generate."""
+
+KEPLERIAN_ONLY = re.compile(
+    r"(?:on|to) the followers? only|only (?:on|to) the followers?"           # the perturbations on the followers
+    r"|(?:J2|drag|perturbations?)\b[^.;:]*?\bon (?:the|each) followers?\b"  # (alone, unless the leader is named)
+    r"|leader is Keplerian|(?:its|the leader's) orbit is Keplerian|no perturbation acts on (?:it|the leader)"
+    r"|exact for a Keplerian leader",
+    re.I)
+"""A statement that the leader is Keplerian, or that the perturbations act on the followers (alone)..."""
+LEADER_TOO = re.compile(
+    r"leader = true|perturbations\.leader|perturbed leader|perturbed too|leader too|leader as on|\bthe seed\b"
+    r"|\bby default\b",
+    re.I)
+"""... is true today only in a sentence that also names the perturbed leader, or says that it is the default (the
+seed's case)."""
+
+
+def _keplerian_only_problems(page: str, text: str) -> list[str]:
+    """Every sentence (list item's sentence, table row, line of code) of ``text`` that says the leader is Keplerian
+    or that the perturbations act on the followers, without a word for `[perturbations] leader = true` or the
+    default."""
+    return [f"{page}: {unit.strip()[:140]!r}" for _, unit in _units(text)
+            if KEPLERIAN_ONLY.search(unit) and not LEADER_TOO.search(unit)]
+
+
 def test_overview_says_where_the_perturbations_act():
-    """The schema has `[perturbations] leader` (default false: the seed's Keplerian leader): the overview says
-    that the perturbations act on the followers and optionally on the leader, and that the model is exact for
-    both kinds of leader."""
+    """The schema has `[perturbations] leader` (default false: the seed's Keplerian leader): the pages say that
+    the perturbations act on the followers and optionally on the leader, and that the model is exact for both
+    kinds of leader; the scenario reference (the hooks' notes) says the same; and no sentence of these pages says
+    that the leader is Keplerian, or the perturbations on the followers only, without naming `leader = true` or
+    the default."""
     kind, default = SCHEMA["perturbations"]["leader"]
     assert (kind, default) == ("bool", False)
     for path in (README, INDEX):
@@ -333,6 +366,68 @@ def test_overview_says_where_the_perturbations_act():
         assert "drag on the followers, and optionally on the leader too" in intro, path.name
         assert "exact for a Keplerian or a perturbed leader" in intro, path.name
         assert "of every spacecraft" in intro, path.name
+
+    concepts = CONCEPTS.read_text(encoding="utf-8")
+    intro = _normalized(_paragraph(concepts, "formation-jax integrates the nonlinear relative translation"))
+    assert "drag on the followers, and optionally on the leader too (`[perturbations] leader = true`" in intro
+    perturbations = _normalized(_section(concepts, "Perturbations"))
+    assert "and with `[perturbations] leader = true` on the leader too" in perturbations
+    assert "by default (`leader = false`) the leader is Keplerian" in perturbations
+    assert 'and on a `"free"` leader when `leader = true`' in perturbations  # the gravity-gradient torque
+    opening = _normalized(_paragraph(VALIDATION.read_text(encoding="utf-8"), "`tests/` checks the physics"))
+    assert "exact (not a linearisation) for a Keplerian or a perturbed leader" in opening
+    assert "independent propagation of every spacecraft" in opening
+    assert "The default leader is Keplerian" in opening
+
+    hooks = _hooks()
+    notes = {section: _normalized(note) for section, note in hooks.SECTION_NOTES.items()}
+    assert "`perturbations.leader` is on" in notes["orbit"] and "osculating elements" in notes["orbit"]
+    assert "By default its orbit is Keplerian" in notes["leader"]
+    assert "`perturbations.leader = true` the enabled perturbations act on it too" in notes["leader"]
+    assert "on the leader too when `leader = true`" in notes["perturbations"]
+    assert f"by default (`leader = {hooks._toml(default)}`) the leader is Keplerian" in notes["perturbations"]
+    assert f"`{hooks._toml(not default)}`: the same perturbations act on the leader too" in \
+        hooks.DESCRIPTIONS["perturbations.leader"]
+
+    texts = {str(p.relative_to(ROOT)): _page(p) for p in LEADER_PAGES}
+    texts["the scenario reference (docs/hooks.py)"] = hooks.render_scenario_reference()
+    problems = [p for page, text in texts.items() for p in _keplerian_only_problems(page, text)]
+    assert not problems, "the leader is perturbed with `[perturbations] leader = true`:\n" + "\n".join(problems)
+
+
+def test_the_perturbation_check_catches_the_old_text(monkeypatch):
+    """The scan above fails on what these pages said before `[perturbations] leader` (the old text of Concepts,
+    Validation and the scenario reference's notes), and passes the true statements that name the default or the
+    perturbed leader."""
+    old = {
+        "concepts.md's introduction": "The equations are those of Svendsen et al. (seed 002: eqs. (19), (28), "
+                                      "(30)-(31)), with J2 and atmospheric drag on the followers, integrated by "
+                                      "diffrax.",
+        "concepts.md's Perturbations": "## Perturbations\n\nOn the followers only (seed 002 Sec. 4), as "
+                                       "`shared/spec/conventions.md` states them:\n",
+        "validation.md's opening": "`tests/` checks the physics, not just shapes. The relative model is exact for a "
+                                   "Keplerian leader (not a linearisation), so the arbiter is an independent "
+                                   "propagation of both spacecraft in ECI.",
+        "the old [leader] note": "The leader spacecraft. Its orbit is Keplerian: no perturbation acts on it.",
+        "the old [perturbations] note": "Perturbations on the followers only; the leader is Keplerian.",
+    }
+    for what, text in old.items():
+        assert _keplerian_only_problems(what, text), what
+    true = [
+        "J2 and drag act on the follower only and the leader is Keplerian, as in the seed (`[perturbations] leader "
+        "= true` puts them on the leader too).",
+        "- **The leader**: by default its orbit is Keplerian: no perturbation acts on it.",
+        "The relative model is exact for a Keplerian or a perturbed leader.",
+        "- every enabled perturbation acts on the leader as on the followers: J2 and drag on its orbit;",
+        "The seed puts J2 and drag on the follower only and keeps the leader Keplerian.",
+    ]
+    for text in true:
+        assert not _keplerian_only_problems("t", text), text
+
+    hooks = _hooks()
+    monkeypatch.setitem(hooks.SECTION_NOTES, "leader", old["the old [leader] note"])
+    monkeypatch.setitem(hooks.SECTION_NOTES, "perturbations", old["the old [perturbations] note"])
+    assert len(_keplerian_only_problems("scenario", hooks.render_scenario_reference())) == 2
 
 
 def test_index_feature_list_is_the_readme_s(site):
