@@ -31,6 +31,8 @@ from ._control import AbstractController as AbstractController
 from ._control import PassivityController as PassivityController
 from ._control import PDController as PDController
 from ._control import attitude_error as attitude_error
+from ._io.oem import write_oem as write_oem
+from ._io.oem import write_oems as write_oems
 from ._io.trajectory import Trajectory as Trajectory
 from ._io.trajectory import read_csv as read_csv
 from ._math import quaternion
@@ -117,6 +119,8 @@ __all__ = [
     # workflow
     "load_scenario", "scenario_from_dict", "simulate", "monte_carlo", "tune", "tracking_cost", "read_csv",
     "enable_compilation_cache",
+    # files for other tools (CCSDS OEM, one object per file; a Trajectory writes its own: to_oems, to_aem, ...)
+    "write_oem", "write_oems",
     # formation design
     "roe", "passive_safety_margin", "state_transition_matrix",
     # data types and errors

@@ -210,3 +210,142 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path):
         write_oem(path, epoch=EPOCH, t_s=GOOD_T, name="a", r=NAN_R, v=GOOD_V)
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["a.oem"]
+
+
+def test_the_single_object_writers_are_public_api(tmp_path):
+    import formation_jax as fj
+
+    assert fj.write_oem is write_oem and fj.write_oems is write_oems
+    assert {"write_oem", "write_oems"} <= set(fj.__all__)
+
+
+def test_a_directory_that_is_a_file_is_refused_before_anything_is_written(tmp_path):
+    taken = tmp_path / "taken"
+    taken.write_text("not a directory")
+    with pytest.raises(ValueError, match="exists and is not a directory"):
+        write_oems(taken, **bad())
+    with pytest.raises(ValueError, match=r"cannot be made: .*taken' is not a directory"):
+        write_oems(taken / "sub" / "oem", **bad())
+    with pytest.raises(ValueError, match="is a directory, not a file"):
+        write_oem(tmp_path, epoch=EPOCH, t_s=GOOD_T, name="a", r=GOOD_R, v=GOOD_V)
+    assert sorted(os.listdir(tmp_path)) == ["taken"] and taken.read_text() == "not a directory"
+
+
+# ---------------------------------------------------------------------------------------------- the command
+
+SCENARIO = """
+[orbit]
+perigee_altitude_km = 400.0
+eccentricity = 0.05
+inclination_deg = 51.6
+raan_deg = 40.0
+arg_perigee_deg = 30.0
+true_anomaly_deg = 10.0
+epoch = "2026-06-01T00:00:00Z"
+
+[leader]
+attitude_mode = "lvlh"
+attitude = [0.8, 0.2, -0.4, 0.4]
+
+[[followers]]
+[followers.initial]
+position_m = [0.0, -10.0, 0.0]
+attitude = [0.5, 0.5, 0.5, 0.5]
+angular_velocity_rad_s = [0.02, -0.03, 0.01]
+
+[[followers]]
+mass_kg = 50.0
+[followers.initial]
+position_m = [5.0, 20.0, -3.0]
+attitude = [0.0, 1.0, 0.0, 0.0]
+angular_velocity_rad_s = [0.0, 0.01, 0.05]
+
+[simulation]
+duration_s = 300.0
+output_step_s = 60.0
+"""
+"""Two followers, five minutes (tests/test_aem.py runs the same scenario: one compilation per test process)."""
+NAMES = ["leader", "follower-0", "follower-1"]
+
+
+def simulate_command(d, *options):
+    from formation_jax._cli.main import main
+
+    scenario = d / "s.toml"
+    scenario.write_text(SCENARIO)
+    return main(["simulate", str(scenario), "--out", str(d / "t.csv"), "--no-plots", "--no-progress", *options])
+
+
+@pytest.fixture(scope="module")
+def command(tmp_path_factory):
+    d = tmp_path_factory.mktemp("command")
+    assert simulate_command(d, "--oem", str(d / "formation.oem"), "--oem-dir", str(d / "new" / "oem")) == 0
+    return d
+
+
+def data_lines(text):
+    """Each segment's data lines, by OBJECT_NAME."""
+    out, name = {}, None
+    for line in text.splitlines():
+        if line.startswith("OBJECT_NAME = "):
+            name = line.split(" = ", 1)[1]
+            out[name] = []
+        elif name is not None and line[:1].isdigit():
+            out[name].append(line)
+    return out
+
+
+def test_oem_dir_holds_the_formation_file_s_states_exactly(command):
+    from ccsds_ndm.ndm_io import NdmIo
+
+    folder = command / "new" / "oem"
+    assert sorted(os.listdir(folder)) == sorted(f"{n}.oem" for n in NAMES)  # made with its parent; nothing else
+    formation = (command / "formation.oem").read_text(encoding="ascii")
+    segments = {s.metadata.object_name: s for s in NdmIo().from_path(str(command / "formation.oem")).body.segment}
+    assert list(segments) == NAMES
+    created = set()
+    for name in NAMES:
+        path = folder / f"{name}.oem"
+        message = OrbitEphemerisMessage.open(path)  # the strict single-object reader
+        (segment,) = message.segments
+        meta = segment.metadata
+        assert (meta["OBJECT_NAME"], meta["OBJECT_ID"], meta["CENTER_NAME"], meta["REF_FRAME"],
+                meta["TIME_SYSTEM"]) == (name, name, "EARTH", "EME2000", "UTC")
+        states = list(segment.states)
+        theirs = segments[name].data.state_vector
+        assert [s.epoch.to_datetime() for s in states] == [dt.datetime.fromisoformat(s.epoch) for s in theirs]
+        rv = np.array([[*s.position, *s.velocity] for s in states])  # [km, km/s], as written
+        np.testing.assert_array_equal(rv, [[s.x.value, s.y.value, s.z.value, s.x_dot.value, s.y_dot.value,
+                                            s.z_dot.value] for s in theirs])
+        text = path.read_text(encoding="ascii")
+        assert data_lines(text) == {name: data_lines(formation)[name]}  # the same numbers, character for character
+        created |= {line for line in text.splitlines() if line.startswith("CREATION_DATE")}
+    assert len(created) == 1
+
+
+def test_oem_dir_without_oem_writes_the_same_states(command, tmp_path, capsys):
+    assert simulate_command(tmp_path, "--oem-dir", str(tmp_path / "oem")) == 0
+    assert "wrote CCSDS OEM per spacecraft" in capsys.readouterr().out
+    assert sorted(os.listdir(tmp_path / "oem")) == sorted(f"{n}.oem" for n in NAMES)
+    for name in NAMES:
+        assert data_lines((tmp_path / "oem" / f"{name}.oem").read_text()) == \
+            data_lines((command / "new" / "oem" / f"{name}.oem").read_text())
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--oem-dir", "{d}/file"], "--oem-dir: directory '{d}/file' exists and is not a directory"),
+    (["--oem-dir", "{d}/file/oem"], "--oem-dir: directory '{d}/file/oem' cannot be made: '{d}/file' is not a"),
+    (["--aem-dir", "{d}/file"], "--aem-dir: directory '{d}/file' exists and is not a directory"),
+    (["--oem", "{d}"], "--oem {d}: is a directory, not a file"),
+    (["--aem", "{d}"], "--aem {d}: is a directory, not a file"),
+    (["--oem", "{d}/oem/leader.oem", "--oem-dir", "{d}/oem"], "--oem-dir and --oem would both write"),
+    (["--aem", "{d}/a/follower-1.aem", "--aem-dir", "{d}/a"], "--aem-dir and --aem would both write"),
+    (["--oem", "{d}/t.csv"], "--oem and --out would both write"),
+], ids=["oem-dir-file", "oem-dir-under-file", "aem-dir-file", "oem-dir", "aem-dir", "oem-in-oem-dir",
+        "aem-in-aem-dir", "oem-is-out"])
+def test_bad_output_paths_are_refused_before_the_solve(tmp_path, capsys, options, message):
+    (tmp_path / "file").write_text("a file")
+    options = [o.format(d=tmp_path) for o in options]
+    assert simulate_command(tmp_path, *options) == 2
+    assert message.format(d=tmp_path) in capsys.readouterr().err
+    assert sorted(os.listdir(tmp_path)) == ["file", "s.toml"]  # refused before the solve: no CSV, no folder

@@ -44,6 +44,16 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--oem", default=None, metavar="FILE.oem",
                      help="also write the ECI states as a CCSDS OEM (one segment per spacecraft, EME2000, epochs "
                           "from orbit.epoch)")
+    sim.add_argument("--oem-dir", default=None, metavar="DIR",
+                     help="also write the same states as standard single-object CCSDS OEMs, one per spacecraft: "
+                          "DIR/leader.oem, DIR/follower-0.oem, ... (DIR created if missing)")
+    sim.add_argument("--aem", default=None, metavar="FILE.aem",
+                     help="also write the inertial attitudes as a CCSDS AEM (504.0-B-2, version 2.0; one segment per "
+                          "spacecraft): quaternions Q1 Q2 Q3 QC (scalar last) of the rotation from EME2000 "
+                          "(REF_FRAME_A) to the body (REF_FRAME_B = SC_BODY_1)")
+    sim.add_argument("--aem-dir", default=None, metavar="DIR",
+                     help="also write the attitudes as single-object AEMs, one per spacecraft: DIR/leader.aem, "
+                          "DIR/follower-0.aem, ... (DIR created if missing)")
     sim.add_argument("--no-plots", action="store_true", help="do not write figures")
     sim.add_argument("--progress", action="store_true",
                      help="show a progress bar over the simulated time (off by default: most runs take "
@@ -89,6 +99,7 @@ def _simulate(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.max_steps is not None and args.max_steps <= 0:
         raise CommandError("--max-steps must be > 0")
+    _check_outputs(args, scenario.followers.count)
     if not args.no_plots:  # the figure processes import matplotlib while this one solves
         from ..plots._process import start_for_command
 
@@ -155,14 +166,56 @@ def _simulate(args) -> int:
     for line in traj.closest_approach_lines():
         print(line)
     print(f"wrote trajectory CSV: {os.path.abspath(args.out)}")
+    comments = [f"formation-jax simulate {source}"]
     if args.oem is not None:
         os.makedirs(os.path.dirname(os.path.abspath(args.oem)), exist_ok=True)
-        traj.to_oem(args.oem, scenario.orbit.epoch, comments=[f"formation-jax simulate {source}"])
+        traj.to_oem(args.oem, scenario.orbit.epoch, comments=comments)
         print(f"wrote CCSDS OEM: {os.path.abspath(args.oem)}")
+    if args.oem_dir is not None:
+        paths = traj.to_oems(args.oem_dir, scenario.orbit.epoch, comments=comments)
+        print(f"wrote CCSDS OEM per spacecraft: {os.path.abspath(args.oem_dir)} ({len(paths)} files)")
+    if args.aem is not None:
+        os.makedirs(os.path.dirname(os.path.abspath(args.aem)), exist_ok=True)
+        traj.to_aem(args.aem, scenario.orbit.epoch, comments=comments)
+        print(f"wrote CCSDS AEM: {os.path.abspath(args.aem)}")
+    if args.aem_dir is not None:
+        paths = traj.to_aems(args.aem_dir, scenario.orbit.epoch, comments=comments)
+        print(f"wrote CCSDS AEM per spacecraft: {os.path.abspath(args.aem_dir)} ({len(paths)} files)")
     if drawing is not None:
         for path in of_command(args).collect(*drawing):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0
+
+
+def _check_outputs(args, num_followers: int) -> None:
+    """Refuse, before the solve, output paths that cannot be written or that two options would both write: a file
+    option naming a directory, a directory option naming a file, the same file twice."""
+    from .._io.oem import _directory
+
+    names = ["leader", *(f"follower-{k}" for k in range(num_followers))]
+    written: dict[str, str] = {}
+
+    def claim(path: str, option: str) -> None:
+        key = os.path.normcase(os.path.abspath(path))
+        if key in written:
+            raise CommandError(f"{option} and {written[key]} would both write {path}")
+        written[key] = option
+
+    claim(args.out, "--out")
+    for option, path in (("--oem", args.oem), ("--aem", args.aem)):
+        if path is not None:
+            if os.path.isdir(path):
+                raise CommandError(f"{option} {path}: is a directory, not a file")
+            claim(path, option)
+    for option, folder, suffix in (("--oem-dir", args.oem_dir, ".oem"), ("--aem-dir", args.aem_dir, ".aem")):
+        if folder is None:
+            continue
+        try:
+            _directory(folder)
+        except ValueError as err:
+            raise CommandError(f"{option}: {err}") from None
+        for name in names:
+            claim(os.path.join(folder, name + suffix), option)
 
 
 def _require_control(scenario, path):

@@ -12,7 +12,7 @@ in metres and m/s at times ``t`` seconds after a UTC epoch, as such messages:
   segment. The standard itself makes an OEM "a plain text file consisting of orbit data for a single object"
   (502.0-B-3 5.1.3), and strict single-object readers (the ``oem`` package: "OBJECT_NAME not fixed in OEM")
   refuse that file; for them :func:`write_oems` writes one single-segment file per spacecraft and
-  :func:`write_oem` one.
+  :func:`write_oem` one (both public: ``formation_jax.write_oems``, ``formation_jax.write_oem``).
 - **Units and frame.** Data lines are in km and km/s (502.0-B-3 7.7.2.1; km = m / 1000), ``CENTER_NAME = EARTH``,
   ``REF_FRAME = EME2000``, ``TIME_SYSTEM = UTC``, ``OBJECT_NAME = OBJECT_ID =`` the spacecraft's name.
 - **Numbers.** Each value is written in floating-point notation with 16 significant digits (``%.15e``), the most
@@ -142,7 +142,9 @@ def _states_km(name: str, r, v, n_times: int) -> np.ndarray:
     return np.concatenate(columns, axis=1)
 
 
-def _header(originator, comments, creation_date) -> list[str]:
+def _header(originator, comments, creation_date, version: str = f"CCSDS_OEM_VERS = {OEM_VERSION}") -> list[str]:
+    """The header lines: ``version`` (the message's ``CCSDS_xxx_VERS`` line), the comments, CREATION_DATE and
+    ORIGINATOR (the order of 502.0-B-3 table 5-2 and 504.0-B-2 table 4-2)."""
     originator = _text(originator, "originator")
     if isinstance(comments, str):
         raise ValueError("comments must be a sequence of lines, not a str")
@@ -151,8 +153,7 @@ def _header(originator, comments, creation_date) -> list[str]:
         created = datetime.datetime.now(datetime.UTC).replace(tzinfo=None, microsecond=0)
     else:
         created = _utc(creation_date, "creation_date")
-    return [f"CCSDS_OEM_VERS = {OEM_VERSION}", *(f"COMMENT {c}" for c in lines), f"CREATION_DATE = {_iso(created)}",
-            f"ORIGINATOR = {originator}"]
+    return [version, *(f"COMMENT {c}" for c in lines), f"CREATION_DATE = {_iso(created)}", f"ORIGINATOR = {originator}"]
 
 
 def _message(header: list[str], name: str, epochs: list[str], states: np.ndarray) -> str:
@@ -168,19 +169,109 @@ def _write(path, text: str) -> None:
         fh.write(text)
 
 
+def _file(path, what: str = "path") -> None:
+    """Refuse a ``path`` that names an existing directory (before anything is written)."""
+    try:
+        is_dir = pathlib.Path(path).is_dir()
+    except TypeError as err:
+        raise ValueError(f"{what} must be a str or os.PathLike, got {type(path).__name__}") from err
+    if is_dir:
+        raise ValueError(f"{what} {os.fspath(path)!r} is a directory, not a file")
+
+
+def _directory(directory) -> pathlib.Path:
+    """``directory`` as a path that is a directory or can be made one: refused where it, or the nearest of its
+    parents that exists, is something else (a file), before anything is written."""
+    try:
+        path = pathlib.Path(directory)
+    except TypeError as err:
+        raise ValueError(f"directory must be a str or os.PathLike, got {type(directory).__name__}") from err
+    for place in (path, *path.parents):
+        if place.is_dir():
+            break
+        if place == path and place.exists():
+            raise ValueError(f"directory {str(path)!r} exists and is not a directory")
+        if place.exists():
+            raise ValueError(f"directory {str(path)!r} cannot be made: {str(place)!r} is not a directory")
+    return path
+
+
+def _write_each(directory: pathlib.Path, texts: dict[str, str], suffix: str) -> list[pathlib.Path]:
+    """Write ``texts[name]`` to ``directory / (name + suffix)`` for each name (the directory made if missing)."""
+    os.makedirs(directory, exist_ok=True)
+    paths = []
+    for name, text in texts.items():
+        path = directory / f"{name}{suffix}"
+        _write(path, text)
+        paths.append(path)
+    return paths
+
+
+def _named(objects, fields: str) -> list[tuple]:
+    """Validate a sequence of ``(name, ...)`` tuples of the ``fields`` given (for messages, e.g. ``"name, r, v"``):
+    non-empty, each a tuple of that length with a valid name, names unique beyond case and ``_`` versus blank."""
+    arity = len(fields.split(","))
+    try:
+        objects = [] if isinstance(objects, (str, bytes)) else list(objects)
+    except TypeError:
+        objects = []
+    if not objects:
+        raise ValueError(f"objects must be a non-empty sequence of ({fields})")
+    seen: dict[str, str] = {}
+    out = []
+    for i, item in enumerate(objects):
+        if not isinstance(item, Sequence) or isinstance(item, str) or len(item) != arity:
+            raise ValueError(f"objects[{i}] must be a ({fields}) {'triple' if arity == 3 else 'pair'}")
+        name = _name(item[0], f"objects[{i}] name")
+        key = _name_key(name)
+        if key in seen:
+            raise ValueError(f"objects[{i}] name {name!r} duplicates {seen[key]!r} (names must differ beyond case "
+                             "and '_' versus blank)")
+        seen[key] = name
+        out.append((name, *item[1:]))
+    return out
+
+
 def write_oem(path: str | os.PathLike, *, epoch: datetime.datetime, t_s, name: str, r, v,
               originator: str = "formation-jax", comments: Iterable[str] = (),
               creation_date: datetime.datetime | None = None) -> None:
-    """Write one spacecraft's ephemeris as an OEM (KVN) file at ``path``: a single segment of states at
-    ``epoch + t_s``.
+    """Write one spacecraft's ephemeris as a CCSDS Orbit Ephemeris Message (OEM, KVN text, 502.0-B-3) at ``path``.
 
-    ``epoch``: the timezone-aware UTC datetime of t = 0. ``t_s`` (T,): seconds since ``epoch``, increasing by at
-    least a microsecond per step. ``r``, ``v`` (T, 3): ECI (EME2000) position [m] and velocity [m/s]; the file holds
-    them in km and km/s. ``name``: OBJECT_NAME and OBJECT_ID. ``comments``: ``COMMENT`` lines placed after the
-    version line. ``creation_date``: CREATION_DATE (aware UTC), the current time when None; fixing it makes equal
-    inputs give identical files. Raises ``ValueError`` on invalid input, before anything is written; the directory
-    of ``path`` must exist.
+    A single-object message, the form the standard defines (502.0-B-3 5.1.3) and that strict readers (the ``oem``
+    package, GMAT, Orekit, STK) take: one segment of states at ``epoch + t_s``, ``CENTER_NAME = EARTH``,
+    ``REF_FRAME = EME2000``, ``TIME_SYSTEM = UTC``, km and km/s with 16 significant digits (module docstring).
+    For a whole formation, :func:`write_oems` (one such file per spacecraft) or
+    :meth:`formation_jax.Trajectory.to_oems`.
+
+    Args:
+        path: the file to write (atomically: complete or not at all); its directory must exist.
+        epoch: the timezone-aware UTC ``datetime`` of t = 0.
+        t_s: (T,) seconds since ``epoch``, increasing by at least a microsecond per step.
+        name: OBJECT_NAME and OBJECT_ID: letters, digits, ``_ . + -`` and single inner blanks.
+        r: (T, 3) ECI (EME2000) position [m].
+        v: (T, 3) ECI (EME2000) velocity [m/s].
+        originator: ORIGINATOR.
+        comments: ``COMMENT`` lines, placed right after the version line.
+        creation_date: CREATION_DATE (aware UTC); the current time when None. Fixing it makes equal inputs give
+            identical files.
+
+    Raises:
+        ValueError: an invalid input (naming it), before anything is written.
+
+    Example:
+        ```python
+        import datetime
+        import numpy as np
+        import formation_jax as fj
+
+        t = np.arange(3) * 60.0
+        r = np.array([[7e6, 0.0, 0.0]]) + t[:, None] * [0.0, 7.5e3, 0.0]
+        v = np.broadcast_to([0.0, 7.5e3, 0.0], (3, 3))
+        fj.write_oem("sat.oem", epoch=datetime.datetime(2026, 6, 1, tzinfo=datetime.UTC), t_s=t, name="sat",
+                     r=r, v=v)
+        ```
     """
+    _file(path)
     name = _name(name, "name")
     epochs = _epochs(epoch, t_s)
     states = _states_km(name, r, v, len(epochs))
@@ -188,26 +279,9 @@ def write_oem(path: str | os.PathLike, *, epoch: datetime.datetime, t_s, name: s
 
 
 def _objects(objects, epochs: list[str], header: list[str]) -> dict[str, str]:
-    """Validate ``(name, r, v)`` triples; returns each spacecraft's segment text (no header) by name."""
-    try:
-        objects = [] if isinstance(objects, (str, bytes)) else list(objects)
-    except TypeError:
-        objects = []
-    if not objects:
-        raise ValueError("objects must be a non-empty sequence of (name, r, v)")
-    texts: dict[str, str] = {}
-    seen: dict[str, str] = {}
-    for i, item in enumerate(objects):
-        if not isinstance(item, Sequence) or isinstance(item, str) or len(item) != 3:
-            raise ValueError(f"objects[{i}] must be a (name, r, v) triple")
-        name = _name(item[0], f"objects[{i}] name")
-        key = _name_key(name)
-        if key in seen:
-            raise ValueError(f"objects[{i}] name {name!r} duplicates {seen[key]!r} (names must differ beyond case "
-                             "and '_' versus blank)")
-        seen[key] = name
-        texts[name] = _message(header, name, epochs, _states_km(name, item[1], item[2], len(epochs)))
-    return texts
+    """Validate ``(name, r, v)`` triples; returns each spacecraft's message text (``header`` first) by name."""
+    return {name: _message(header, name, epochs, _states_km(name, r, v, len(epochs)))
+            for name, r, v in _named(objects, "name, r, v")}
 
 
 def write_formation_oem(path: str | os.PathLike, *, epoch: datetime.datetime, t_s, objects: Iterable[tuple],
@@ -222,6 +296,7 @@ def write_formation_oem(path: str | os.PathLike, *, epoch: datetime.datetime, t_
     :func:`write_oems` writes the same states as one single-object file per spacecraft. Arguments as in
     :func:`write_oems`; the file is written atomically after every object is checked.
     """
+    _file(path)
     epochs = _epochs(epoch, t_s)
     header = _header(originator, comments, creation_date)
     texts = _objects(objects, epochs, [])
@@ -232,24 +307,45 @@ def write_formation_oem(path: str | os.PathLike, *, epoch: datetime.datetime, t_
 def write_oems(directory: str | os.PathLike, *, epoch: datetime.datetime, t_s, objects: Iterable[tuple],
                originator: str = "formation-jax", comments: Iterable[str] = (),
                creation_date: datetime.datetime | None = None) -> list[pathlib.Path]:
-    """Write a formation as OEM files, one per spacecraft (the standard allows one object per OEM): ``objects`` is a
-    sequence of ``(name, r, v)`` with ``r``, ``v`` (T, 3) ECI [m, m/s] on the common times ``epoch + t_s``; each goes
-    to ``directory / f"{name}.oem"`` (the directory is created if missing). Returns those paths in the order of
-    ``objects``.
+    """Write a formation as standard single-object OEM files, one per spacecraft: ``directory / f"{name}.oem"``.
 
-    Arguments as in :func:`write_oem`; all files share the header (one CREATION_DATE). Names must be unique, also
-    with ``_`` read as a blank and case folded (a reader, or a case-insensitive file system, would merge them).
-    Every object is checked before the first file is written; each file is atomic on its own, the set is not.
+    The standard makes an OEM a message for one object (502.0-B-3 5.1.3), so this, not the one-file formation of
+    ``formation-jax simulate --oem``, is what strict readers (the ``oem`` package, flight-dynamics tools that load
+    one ephemeris per spacecraft) take. Each file is what :func:`write_oem` writes for that spacecraft; all share
+    one header (one CREATION_DATE), and their data lines are those of the formation file's segments, character for
+    character. ``formation-jax simulate --oem-dir DIR`` and :meth:`formation_jax.Trajectory.to_oems` write the
+    leader and every follower this way.
+
+    Args:
+        directory: where the files go; created (with its parents) if missing.
+        epoch: the timezone-aware UTC ``datetime`` of t = 0.
+        t_s: (T,) seconds since ``epoch``, common to every spacecraft, increasing by at least a microsecond per step.
+        objects: a sequence of ``(name, r, v)``: ``r``, ``v`` (T, 3) ECI (EME2000) position [m] and velocity [m/s].
+            Names as in :func:`write_oem`, unique also with ``_`` read as a blank and case folded (a reader, or a
+            case-insensitive file system, would merge them).
+        originator, comments, creation_date: as in :func:`write_oem`.
+
+    Returns:
+        The paths written, in the order of ``objects``.
+
+    Raises:
+        ValueError: an invalid input (naming it), or ``directory`` is an existing file: before anything is
+            written. Each file is atomic on its own, the set is not.
+
+    Example:
+        ```python
+        traj = fj.simulate(scenario)
+        r_f, v_f = traj.eci_states()  # (T, n, 3)
+        epoch = datetime.datetime.fromisoformat(scenario.orbit.epoch)  # "2026-06-01T00:00:00Z": aware, UTC
+        fj.write_oems("oem", epoch=epoch, t_s=traj.t,
+                      objects=[("leader", traj.r_l, traj.v_l), ("follower-0", r_f[:, 0], v_f[:, 0])])
+        # or, for the whole formation: traj.to_oems("oem", scenario.orbit.epoch)
+        ```
     """
+    path = _directory(directory)
     epochs = _epochs(epoch, t_s)
     texts = _objects(objects, epochs, _header(originator, comments, creation_date))
-    os.makedirs(directory, exist_ok=True)
-    paths = []
-    for name, text in texts.items():
-        path = pathlib.Path(directory) / f"{name}.oem"
-        _write(path, text)
-        paths.append(path)
-    return paths
+    return _write_each(path, texts, ".oem")
 
 
 def parse_epoch(text: str) -> datetime.datetime:

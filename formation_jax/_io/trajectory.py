@@ -88,17 +88,74 @@ class Trajectory(eqx.Module):
         r = np.linalg.norm(np.asarray(self.r_l), axis=-1)[:, None]
         return np.asarray(_follower_radius()(r, np.asarray(self.p)))
 
+    def eci_attitudes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The inertial attitudes: the leader's $q_{i,lb}$ (T, 4) and the followers' $q_{i,fb}$ (T, n, 4), unit,
+        scalar first, $\\eta \\ge 0$ (conventions.md, "Quaternions").
+
+        $q_{i,lb} = q_{i,l} * q_{l,lb}$ and $q_{i,fb} = q_{i,lb} * q_{lb,fb}$, with $R(q_{i,l}) = R_l^i$ the LVLH frame
+        of ``r_l``, ``v_l`` (the one :meth:`eci_states` uses), $q_{l,lb}$ = ``q_l`` and $q_{lb,fb}$ = ``q``. ECI is
+        treated as EME2000 (conventions.md, "Epoch and inertial states")."""
+        q_i_lb, q_i_fb = _eci_attitudes()(self.r_l, self.v_l, self.q_l, self.q)
+        return np.asarray(q_i_lb), np.asarray(q_i_fb)
+
+    def _names(self) -> list[str]:
+        return ["leader", *(f"follower-{k}" for k in range(self.num_followers))]
+
+    def _eci_objects(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """``(name, r, v)`` of the leader and every follower: what every OEM the trajectory writes holds."""
+        r_f, v_f = self.eci_states()
+        r = [np.asarray(self.r_l), *(r_f[:, k] for k in range(self.num_followers))]
+        v = [np.asarray(self.v_l), *(v_f[:, k] for k in range(self.num_followers))]
+        return list(zip(self._names(), r, v, strict=True))
+
+    def _attitude_objects(self) -> list[tuple[str, np.ndarray]]:
+        q_i_lb, q_i_fb = self.eci_attitudes()
+        return list(zip(self._names(), [q_i_lb, *(q_i_fb[:, k] for k in range(self.num_followers))], strict=True))
+
     def to_oem(self, path: str | os.PathLike, epoch: str, *, comments=()) -> None:
         """Write the CCSDS OEM of ``shared/spec/scenario.md``: one file, one segment per spacecraft (``leader``,
         ``follower-0``, ...), ECI (EME2000) states in km and km/s at ``epoch`` (ISO 8601 UTC, the scenario's
         ``orbit.epoch``) plus the output times (:func:`formation_jax._io.oem.write_formation_oem`)."""
         from .oem import parse_epoch, write_formation_oem
 
-        r_f, v_f = self.eci_states()
-        objects = [("leader", np.asarray(self.r_l), np.asarray(self.v_l))]
-        objects += [(f"follower-{k}", r_f[:, k], v_f[:, k]) for k in range(self.num_followers)]
-        write_formation_oem(path, epoch=parse_epoch(epoch), t_s=np.asarray(self.t), objects=objects,
+        write_formation_oem(path, epoch=parse_epoch(epoch), t_s=np.asarray(self.t), objects=self._eci_objects(),
                             comments=comments)
+
+    def to_oems(self, directory: str | os.PathLike, epoch: str, *, comments=()) -> list:
+        """Write the standard single-object OEMs, one per spacecraft: ``directory/leader.oem``,
+        ``directory/follower-0.oem``, ... (:func:`formation_jax.write_oems`; the directory is created if missing),
+        holding exactly the states and epochs of :meth:`to_oem`'s segments. Returns the paths.
+
+        Example:
+            ```python
+            traj = fj.simulate(scenario)
+            traj.to_oems("oem", scenario.orbit.epoch)  # oem/leader.oem, oem/follower-0.oem, ...
+            ```
+        """
+        from .oem import parse_epoch, write_oems
+
+        return write_oems(directory, epoch=parse_epoch(epoch), t_s=np.asarray(self.t), objects=self._eci_objects(),
+                          comments=comments)
+
+    def to_aem(self, path: str | os.PathLike, epoch: str, *, comments=()) -> None:
+        """Write a CCSDS AEM (504.0-B-2, KVN) of the inertial attitudes (:meth:`eci_attitudes`): one file, one
+        segment per spacecraft (``leader``, ``follower-0``, ...), ``REF_FRAME_A = EME2000``, ``REF_FRAME_B =
+        SC_BODY_1``, data lines ``EPOCH Q1 Q2 Q3 QC`` (the rotation from EME2000 to the body, scalar last: the
+        vector part and then the scalar of $q_{i,b}$; :mod:`formation_jax._io.aem`), epochs as in :meth:`to_oem`."""
+        from .aem import write_formation_aem
+        from .oem import parse_epoch
+
+        write_formation_aem(path, epoch=parse_epoch(epoch), t_s=np.asarray(self.t),
+                            objects=self._attitude_objects(), comments=comments)
+
+    def to_aems(self, directory: str | os.PathLike, epoch: str, *, comments=()) -> list:
+        """:meth:`to_aem` as one single-segment AEM per spacecraft, ``directory/leader.aem``,
+        ``directory/follower-0.aem``, ... (the directory is created if missing). Returns the paths."""
+        from .aem import write_aems
+        from .oem import parse_epoch
+
+        return write_aems(directory, epoch=parse_epoch(epoch), t_s=np.asarray(self.t),
+                          objects=self._attitude_objects(), comments=comments)
 
     def to_csv(self, path: str | os.PathLike) -> None:
         """Write the trajectory CSV of ``shared/spec/scenario.md`` (one row per follower per time,
@@ -163,3 +220,25 @@ def _lvlh_frames():
     from .._programs import cached_program
 
     return cached_program(jax.jit(jax.vmap(lvlh_matrix)), "trajectory.lvlh_frames")
+
+
+def _inertial_attitudes(r_l, v_l, q_l, q):
+    """$q_{i,lb}$ (T, 4) and $q_{i,fb}$ (T, n, 4) from the leader's ECI state, $q_{l,lb}$ and $q_{lb,fb}$."""
+    import jax
+
+    from .._math.quaternion import quat_canonical, quat_from_matrix, quat_multiply
+    from .._orbit.kepler import lvlh_matrix
+
+    R_l_i = jax.numpy.swapaxes(jax.vmap(lvlh_matrix)(r_l, v_l), -1, -2)  # R_l^i: LVLH components into ECI ones
+    q_i_lb = quat_canonical(quat_multiply(quat_from_matrix(R_l_i), q_l))  # q_{i,l} * q_{l,lb}
+    return q_i_lb, quat_canonical(quat_multiply(q_i_lb[:, None, :], q))  # q_{i,lb} * q_{lb,fb}
+
+
+@functools.cache
+def _eci_attitudes():
+    """:func:`_inertial_attitudes` as one kept program (as :func:`_lvlh_frames`)."""
+    import jax
+
+    from .._programs import cached_program
+
+    return cached_program(jax.jit(_inertial_attitudes), "trajectory.eci_attitudes")
