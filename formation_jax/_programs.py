@@ -113,7 +113,10 @@ class _Entry:
         # the inputs replicated on the program's devices (a shard_map program has several), stated explicitly:
         # otherwise a first call with fresh arrays and a second with the outputs of the first (committed to their
         # device) would be lowered and compiled twice
-        self.devices = jax.devices()[:exported.nr_devices]
+        # (several processes, jax.distributed: a one-device program runs on this process's own device, a program
+        # over every device, the Monte Carlo chunk, on the global mesh)
+        n = exported.nr_devices
+        self.devices = jax.local_devices()[:n] if n <= jax.local_device_count() else jax.devices()[:n]
         mesh = Mesh(np.asarray(self.devices), ("devices",))
         self.sharding = NamedSharding(mesh, PartitionSpec())
         self.exported = exported
@@ -146,6 +149,10 @@ class _Entry:
         compiles to what the cache holds), it cannot be kept (:func:`_cache_hits`): it is compiled once more here,
         outside that cache (:func:`_compile_here`), and that one is kept. Otherwise every later process would lower
         the program and look it up in the compilation cache again (0.5 to 1 s for ``simulate`` on 2 cores)."""
+        if self.compiled is None and _multiprocess():
+            # several processes: each compiles its part of the program (through JAX's compilation cache); an
+            # executable is not kept, it would be one process's
+            self.compiled, self.traced_fn = self.lowered().compile(), None
         if self.compiled is None:
             compiled = _read_executable(self)
             if compiled is None:
@@ -165,6 +172,12 @@ class _Entry:
         import jax
 
         return self.executable()(*jax.device_put(dynamic, self.sharding))  # an executable does not place its inputs
+
+
+def _multiprocess() -> bool:
+    import jax
+
+    return jax.process_count() > 1
 
 
 def _skeleton(tree):

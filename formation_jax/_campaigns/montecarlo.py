@@ -449,6 +449,29 @@ def _run_chunk(scenario: Scenario, dispersion, seed, nominal_p, start, mesh: Mes
 _run_chunk_cached = cached_program(_run_chunk, "monte_carlo_chunk")
 
 
+START_TIMEOUT_S = 3600
+"""How long the processes of a distributed campaign wait for each other at the start (the slowest one's
+compilation of the chunk's program included)."""
+
+
+_STARTS = [0]
+
+
+def _start_together(args) -> None:
+    """Several processes: compile the chunk's program in each (its kept program where the cache is on), then wait
+    for every process at a barrier of the coordination service. The devices' first collective (the CPU's Gloo
+    context) waits for its peers only 30 s, which a process that compiles for longer than another (a cold cache
+    on a loaded host) exceeds: measured on two loopback processes on 2 cores, the campaign failed with
+    "Gloo context initialization failed: DEADLINE_EXCEEDED" where one took 37 s of compilation."""
+    from jax._src import distributed
+
+    _run_chunk_cached.precompile(*args)
+    client = distributed.global_state.client
+    if client is not None:  # a barrier's name is used once: the campaign's number in this process
+        _STARTS[0] += 1
+        client.wait_at_barrier(f"formation_jax_monte_carlo_start_{_STARTS[0]}", START_TIMEOUT_S * 1000)
+
+
 def _to_host(x: jax.Array) -> np.ndarray:
     if jax.process_count() > 1:  # a global array spread over hosts: gather it on every host
         from jax.experimental import multihost_utils
@@ -681,6 +704,8 @@ def _monte_carlo(scenario: Scenario, *, samples, seed, chunk, progress, stepping
         # several processes (jax.distributed): pass host values, the same on every process, so that jit treats
         # them as replicated over the global mesh
         scenario, dispersion, nominal_p = jax.tree.map(np.asarray, (scenario, dispersion, nominal_p))
+        if n_chunks > len(done):
+            _start_together(chunk_args(nominal_p, np.int64(0)))
 
     def dispatch(c):  # one chunk handed to the devices, which solve it while this thread goes on (below)
         return _run_chunk_cached(*chunk_args(nominal_p, np.int64(c * chunk)))

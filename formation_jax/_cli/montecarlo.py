@@ -93,15 +93,15 @@ def run(args) -> int:
     from .._scenario import ScenarioError, load_scenario
     from .errors import CommandError
 
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        raise CommandError(f"--cpu-devices must be >= 1, got {args.cpu_devices}")
+    if not args.distributed and (args.coordinator is not None or args.num_processes is not None
+                                 or args.process_id is not None):
+        raise CommandError("--coordinator, --num-processes and --process-id need --distributed")
+    use_cpu_devices(args.cpu_devices)  # every core of this host, with --distributed too (each process its host's)
     if args.distributed:  # before any computation
         jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
-    elif args.coordinator is not None or args.num_processes is not None or args.process_id is not None:
-        raise CommandError("--coordinator, --num-processes and --process-id need --distributed")
-    if args.cpu_devices is not None and args.cpu_devices < 1:
-        raise CommandError(f"--cpu-devices must be >= 1, got {args.cpu_devices}")
-    if not args.distributed:
-        use_cpu_devices(args.cpu_devices)
     scenario = load_scenario(args.scenario)
     if scenario.montecarlo is None:
         raise ScenarioError(f"{args.scenario}: montecarlo: a [montecarlo] section is required "
@@ -156,6 +156,7 @@ def run(args) -> int:
         raise CommandError(str(err).replace("restart=True (the command: --restart)", "--restart")) from None
     elapsed = time.perf_counter() - t0
     if jax.process_index() != 0:  # every process holds the whole result; one writes it
+        jax.distributed.shutdown()  # waits for process 0, whose coordination service the others' clients need
         return 0
     if solved is not None:  # drawn by the figure processes while the results are written
         envelopes = montecarlo_figures(result, args.plots, kinds=("envelopes",))
@@ -170,4 +171,6 @@ def run(args) -> int:
     for sent, owner in drawing:
         for path in figure_process.collect(sent, owner):
             print(f"wrote figure: {os.path.abspath(path)}")
+    if args.distributed:
+        jax.distributed.shutdown()
     return 0
