@@ -1,6 +1,7 @@
 """The command: formation-jax simulate writes the CSV and the figures, as documented."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -83,9 +84,10 @@ def test_help_documents_every_option():
     r = subprocess.run([sys.executable, "-m", "formation_jax", "simulate", "--help"], capture_output=True,
                        text=True)
     assert r.returncode == 0
-    for opt in ("--out", "--plots", "--no-plots", "--progress", "--no-progress", "--max-steps", "--no-cache",
-                "scenario"):
-        assert opt in r.stdout
+    documented = set(re.findall(r"^  (--[\w-]+|scenario)\b", r.stdout, flags=re.MULTILINE))  # each entry's name
+    for opt in ("--out", "--oem", "--oem-dir", "--aem", "--aem-dir", "--plots", "--no-plots", "--progress",
+                "--no-progress", "--max-steps", "--no-cache", "scenario"):
+        assert opt in documented, opt
     r = subprocess.run([sys.executable, "-m", "formation_jax", "--help"], capture_output=True, text=True)
     assert "simulate" in r.stdout
 
