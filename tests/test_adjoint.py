@@ -120,6 +120,10 @@ def test_bad_configurations(scenario):
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match="DiscreteAdjoint\\(max_steps"):
             fj.DiscreteAdjoint(max_steps=bad)
+        with pytest.raises(ValueError, match="DiscreteAdjoint\\(segment_steps"):
+            fj.DiscreteAdjoint(segment_steps=bad)
+    with pytest.raises(ValueError, match="segment_steps"):
+        fj.DiscreteAdjoint(segment_steps=None)
     with pytest.raises(ValueError, match="explicit Runge-Kutta.*Kvaerno5"):
         fj.tracking_cost(scenario, solver=diffrax.Kvaerno5())
     # more steps than it can store: an error that names the limit, not a silently truncated gradient
@@ -178,6 +182,49 @@ def test_discrete_adjoint_through_simulate_matches_recursive_checkpointing():
     # the output times and the end of the last step enter too (checked above, 1e-8 of 1e-6 of the largest)
     assert abs(float(got.simulation.output_step_s)) > 1e-6 * scale
     assert abs(float(got.simulation.duration_s)) > 1.0
+
+
+@pytest.mark.slow
+def test_segmented_adjoint_equals_the_stored_one():
+    """``DiscreteAdjoint()`` differentiates in segments (a checkpoint at each segment's start, each earlier segment's
+    dense output recomputed in the backward pass): with segments of 16 steps (the tumbling case's 300 s take ~280
+    steps, so ~18 segments, rejected steps among them, the last one shorter) it gives the gradient of one stored
+    dense output, ``DiscreteAdjoint(max_steps=2048)``, to rounding, with respect to every leaf (the duration and
+    the output step included: the last step's end and the output times), and the same trajectory."""
+    sc = fj.load_scenario(TUMBLING)
+    sc = eqx.tree_at(lambda s: s.simulation.duration_s, sc, jnp.asarray(300.0))
+    params, static = eqx.partition(sc, eqx.is_inexact_array)
+    segmented = fj.DiscreteAdjoint(segment_steps=16)
+
+    @eqx.filter_jit
+    def value_and_grad(params, adjoint):
+        def f(p):
+            tr = fj.simulate(eqx.combine(p, static), adjoint=adjoint)
+            return trajectory_functional(tr), tr
+        return jax.value_and_grad(f, has_aux=True)(params)
+
+    (j_ref, tr_ref), ref = value_and_grad(params, fj.DiscreteAdjoint(max_steps=2048))
+    (j_seg, tr_seg), got = value_and_grad(params, segmented)
+    steps = int(tr_seg.stats["num_steps"])
+    assert steps > 10 * segmented.segment_steps, steps
+    assert int(tr_seg.stats["num_rejected_steps"]) > 0
+    assert steps == int(tr_ref.stats["num_steps"])  # the segments continue one solve: the same steps
+    np.testing.assert_allclose(j_seg, j_ref, rtol=1e-13)
+    for name in ("p", "v", "q", "w"):
+        np.testing.assert_allclose(getattr(tr_seg, name), getattr(tr_ref, name), rtol=1e-12, atol=1e-12)
+    scale = max(float(np.max(np.abs(np.asarray(x)))) for x in jax.tree.leaves(ref))
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(ref), jax.tree.leaves(got), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        leaf = float(np.max(np.abs(a))) if a.size else 0.0
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-10 * max(leaf, 1e-6 * scale),
+                                   err_msg=jax.tree_util.keystr(path))
+    assert abs(float(got.simulation.duration_s)) > 1.0 and abs(float(got.simulation.output_step_s)) > 0.0
+    # the step limit is the solve's own: a solve that cannot finish within it is an error, never a truncated gradient
+    short = eqx.tree_at(lambda s: s.simulation.max_steps, sc, 40)
+    p_short, s_short = eqx.partition(short, eqx.is_inexact_array)
+    with pytest.raises(eqx.EquinoxRuntimeError, match="did not finish within"):
+        jax.block_until_ready(eqx.filter_jit(jax.grad(lambda p: trajectory_functional(
+            fj.simulate(eqx.combine(p, s_short), adjoint=segmented))))(p_short))
 
 
 def test_discrete_adjoint_through_simulate_refuses_what_it_cannot_do():

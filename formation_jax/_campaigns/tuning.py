@@ -100,7 +100,8 @@ def _more_steps(adjoint, scenario: Scenario, err: Exception) -> DiscreteAdjoint:
     solver limit, if ``err`` says its differentiated solve ran out of stored steps; else ``err`` again."""
     current = default_adjoint() if adjoint is None else adjoint
     limit = int(scenario.simulation.max_steps)
-    if not (isinstance(current, DiscreteAdjoint) and OUT_OF_STEPS in str(err) and current.max_steps < limit):
+    if not (isinstance(current, DiscreteAdjoint) and OUT_OF_STEPS in str(err) and current.max_steps is not None
+            and current.max_steps < limit):
         raise err
     return DiscreteAdjoint(max_steps=min(4 * current.max_steps, limit))
 

@@ -20,9 +20,22 @@ held fixed, which is what diffrax's adjoints compute too) in two passes:
 
 The tableau ($a$, $b$, $c$) is the diffrax solver's own (``solver.tableau``), so the backward pass transposes exactly
 the steps the forward pass took; rejected steps cost nothing. Cotangents are computed only for the inputs being
-differentiated (``jax.grad`` with respect to the gains does not pay for the model parameters). Memory: the dense
-output, room for ``max_steps`` steps of it (allocated whole; the limit counts rejected steps too). Reverse mode only:
+differentiated (``jax.grad`` with respect to the gains does not pay for the model parameters). Reverse mode only:
 ``jax.jvp`` / ``jax.jacfwd`` need ``diffrax.ForwardMode()``.
+
+Memory, two modes:
+
+- *segmented* (the default, ``DiscreteAdjoint()``): the forward solve runs in segments of ``segment_steps`` steps
+  (accepted and rejected), each one diffrax's continuation of the last (its solver state, the step-size
+  controller's state and the step it proposed next, so the steps are those of one solve), with a checkpoint of that
+  state at each segment's start; the outputs at the output times are evaluated in each segment's dense output, from
+  the step that holds each one, as ``SaveAt(ts)`` does. The backward pass transposes the last segment from the dense
+  output the forward pass kept, then recomputes each earlier segment's dense output from its checkpoint (one more
+  forward pass over all but the last segment) and transposes it. Memory: one segment's dense output plus one
+  checkpoint per segment (``ceil(max_steps / segment_steps)`` of them, a state each), whatever the horizon; any
+  solve the forward simulation finishes within its ``max_steps`` is differentiated.
+- *stored* (``DiscreteAdjoint(max_steps=N)``): the dense output of up to ``N`` steps, allocated whole, no
+  recomputation; a longer solve raises an error that names the limit.
 """
 
 from __future__ import annotations
@@ -38,7 +51,11 @@ from jax.flatten_util import ravel_pytree
 
 from .._math.linalg import reverse_mode_tangents
 from .closest_approach import of_solution, wrap
-from .ode import DEFAULT_SOLVER, solve_ode
+from .ode import DEFAULT_SOLVER, MAX_STEPS_REACHED, solve_ode, step_size_controller
+
+SEGMENT_STEPS = 512
+"""Steps per segment of the default, segmented :class:`DiscreteAdjoint` (``max_steps=None``): the dense output of
+one segment is stored at a time. Measured: ``benchmarks/adjoint_horizon.py``."""
 
 OUT_OF_STEPS = "DiscreteAdjoint: the differentiated solve did not finish within"
 """The start of the error a differentiated solve raises when it needs more steps than it can store (what
@@ -58,21 +75,24 @@ class DiscreteAdjoint(diffrax.AbstractAdjoint):
     which recomputes every step, rejected ones included (the measured ratios: ``benchmarks/README.md``).
 
     Args:
-        max_steps: how many steps the forward pass can store (and the solve's step limit, accepted and rejected
-            steps together, while differentiated; default 4096). The storage is allocated, and written, whole at
-            every gradient, so it costs time in proportion: on the seed tuning scenario (349 steps at its 3000 s
-            horizon) 4096 made a gradient about a fifth slower than 1024, which is why
-            :func:`formation_jax.tracking_cost` and :func:`formation_jax.tune` store 1024 by default
-            (``benchmarks/README.md``). A differentiated solve that needs more steps raises an error saying so:
-            raise it (:func:`formation_jax.tune` does so itself, once, four times over, at most to the scenario's
-            ``max_steps``), or pass ``diffrax.RecursiveCheckpointAdjoint()``, whose memory does not grow with the
-            steps.
+        max_steps: None (default): the segmented mode (module docstring), which differentiates any solve that
+            finishes within the solve's own step limit (``simulation.max_steps``) in memory that does not grow with
+            the horizon. An integer: the stored mode, the dense output of that many steps (and the solve's step
+            limit, accepted and rejected steps together, while differentiated), allocated and written whole at every
+            gradient, so it costs time in proportion: on the seed tuning scenario (349 steps at its 3000 s horizon)
+            4096 made a gradient about a fifth slower than 1024, which is why :func:`formation_jax.tracking_cost`
+            and :func:`formation_jax.tune` store 1024 by default (``benchmarks/README.md``). A differentiated solve
+            that needs more steps raises an error saying so (:func:`formation_jax.tune` raises the limit itself,
+            four times over, at most to the scenario's ``max_steps``).
+        segment_steps: steps per segment in the segmented mode (default :data:`SEGMENT_STEPS`): the dense output of
+            one segment is held at a time; a solve of at most this many steps is never recomputed.
 
     Only explicit Runge-Kutta solvers (diffrax's ``AbstractERK``: ``Tsit5``, ``Dopri5``, ``Dopri8``, ...) and
     reverse mode.
     """
 
-    max_steps: int = eqx.field(static=True, default=4096)
+    max_steps: int | None = eqx.field(static=True, default=None)
+    segment_steps: int = eqx.field(static=True, default=SEGMENT_STEPS)
 
     def loop(self, **kwargs):
         """A ``diffrax.AbstractAdjoint``, dispatched by the package: its forward pass is diffrax's own solve and its
@@ -85,8 +105,13 @@ class DiscreteAdjoint(diffrax.AbstractAdjoint):
             "final_state")
 
     def __check_init__(self):
-        if not isinstance(self.max_steps, int) or isinstance(self.max_steps, bool) or self.max_steps <= 0:
-            raise ValueError(f"DiscreteAdjoint(max_steps=...) must be a positive integer, got {self.max_steps!r}")
+        for name in ("max_steps", "segment_steps"):
+            value = getattr(self, name)
+            if value is None and name == "max_steps":
+                continue
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"DiscreteAdjoint({name}=...) must be a positive integer"
+                                 f"{' or None' if name == 'max_steps' else ''}, got {value!r}")
 
 
 def _tableau(solver, *, all_stages: bool = False):
@@ -194,7 +219,7 @@ def _dense_solve(vector_field, y0, args, t1, saveat, solver, rtol, atol, max_ste
     def f(t, z, a):
         return ravel_pytree(vector_field(t, unravel(z), a))[0]
 
-    cap = min(max_steps)  # never more steps than the solve itself may take
+    cap = min(max_steps[:2])  # never more steps than the solve itself may take
     sol = solve_ode(f, z0, args, t1=t1, saveat=saveat, rtol=rtol, atol=atol, max_steps=cap, solver=solver,
                     throw=False, progress_meter=progress_meter, dt0=dt0)
     n = sol.stats["num_accepted_steps"]
@@ -271,6 +296,10 @@ def final_state(vector_field, solver, y0, args, t1, *, rtol, atol, max_steps: in
     most ``max_steps`` steps), differentiable in reverse mode by :class:`DiscreteAdjoint` with respect to ``y0``,
     the floating-point leaves of ``args`` and ``t1``."""
     _tableau(solver)  # refuse other solvers before tracing the solve
+    if adjoint.max_steps is None:  # segmented: the state at the one output time t1
+        sol = saved_states(vector_field, solver, y0, args, t1, jnp.reshape(t1, (1,)), rtol=rtol, atol=atol,
+                           max_steps=max_steps, adjoint=adjoint, throw=throw)
+        return jax.tree.map(lambda x: x[-1], sol.ys)
     return _final_state((y0, args, t1), vector_field, solver, rtol, atol, (max_steps, adjoint.max_steps), throw)
 
 
@@ -324,6 +353,9 @@ def _saved_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, 
                separation):
     y0, args, t1, ts = vjp_arg
     _, unravel0 = ravel_pytree(y0)
+    if max_steps[1] is None:  # the default: segments of segment_steps steps, checkpointed (_segmented_fwd)
+        return _segmented_fwd(vector_field, y0, args, t1, ts, _tracking(solver, separation, unravel0), rtol, atol,
+                              max_steps, throw, dt0, separation)
     saveat = diffrax.SaveAt(ts=ts, dense=True, solver_state=separation is not None)
     sol, unravel, n = _dense_solve(vector_field, y0, args, t1, saveat, _tracking(solver, separation, unravel0),
                                    rtol, atol, max_steps, throw, progress_meter, dt0)
@@ -332,35 +364,25 @@ def _saved_fwd(perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, 
     return out, (dense.ts, dense.infos, n)
 
 
-@_saved.def_bwd
-def _saved_bwd(residuals, cot, perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw,
-               progress_meter, dt0, separation):
-    step_ts, infos, n = residuals
-    y0, args, t1, ts = vjp_arg
-    p_y0, p_args, p_t1, p_ts = perturbed
-    z0, unravel = ravel_pytree(y0)
-    T = ts.shape[0]
-    ybar = jax.tree.map(
-        lambda y, g: None if y is None else (jnp.zeros((T,) + jnp.shape(y), jnp.result_type(y)) if g is None else g),
-        y0, cot[0], is_leaf=lambda x: x is None)
-    Zbar = jax.vmap(lambda yb: ravel_pytree(yb)[0])(ybar)  # (T, d)
-    f, theta = _flat_field(vector_field, unravel, args, p_args)
-    tab = _tableau(solver, all_stages=True)
-    with_h = bool(p_t1)
-    theta0 = jax.tree.map(jnp.zeros_like, theta)
+def _transpose_steps(f, solver, tab, theta, ts, Zbar, step_ts, infos, n, first, last, with_h, carry):
+    """The transposed accepted steps ``n - 1, ..., 0`` of one stretch of the solve (its dense output ``step_ts``,
+    ``infos``), the outputs each step saved brought in through its interpolation. ``first``/``last``: whether the
+    stretch holds the solve's first / last step (the output at $t_0$; the step ending at $t_1$). ``carry = (j,
+    \bar z, \bar\theta, \bar t_1, \bar{ts})``, ``j`` the latest output not yet brought in."""
 
     def interpolate(tk, tk1, info, tau):  # the step's own local interpolation, as diffrax saved the output
         return solver.interpolation_cls(t0=tk, t1=tk1, **info).evaluate(tau)
 
-    def step(carry):
-        k, j, zb, thb, t1b, tsb = carry
+    def step(c):
+        k, j, zb, thb, t1b, tsb = c
         k = k - 1
         tk, tk1 = step_ts[k], step_ts[k + 1]
         info = jax.tree.map(lambda x: x[k], infos)
+        first_step = first & (k == 0)
 
         # the outputs this step saved: tau_j in (t_k, t_{k+1}] (and tau = t_0 in the first step), latest first
         def take(c):
-            return (c[0] >= 0) & ((k == 0) | (ts[jnp.maximum(c[0], 0)] > tk))
+            return (c[0] >= 0) & (first_step | (ts[jnp.maximum(c[0], 0)] > tk))
 
         def output(c):
             j, ib, tk1b, tsb = c
@@ -375,13 +397,173 @@ def _saved_bwd(residuals, cot, perturbed, vjp_arg, vector_field, solver, rtol, a
                                       dzbar=ib["k"])
         zb = zb + ib["y0"]
         if with_h:  # only the last step ends at t1 (the step sizes are held fixed, as in diffrax's adjoints)
-            t1b = t1b + jnp.where(k == n - 1, hb + tk1b, 0.0)
+            t1b = t1b + jnp.where(last & (k == n - 1), hb + tk1b, 0.0)
         return k, j, zb, thb, t1b, tsb
 
-    init = (n, jnp.asarray(T - 1), jnp.zeros_like(z0), theta0, jnp.zeros_like(t1), jnp.zeros_like(ts))
-    _, _, zb, thb, t1b, tsb = jax.lax.while_loop(lambda c: c[0] > 0, step, init)
+    out = jax.lax.while_loop(lambda c: c[0] > 0, step, (n,) + tuple(carry))
+    return out[1:]
+
+
+@_saved.def_bwd
+def _saved_bwd(residuals, cot, perturbed, vjp_arg, vector_field, solver, rtol, atol, max_steps, throw,
+               progress_meter, dt0, separation):
+    y0, args, t1, ts = vjp_arg
+    p_y0, p_args, p_t1, p_ts = perturbed
+    z0, unravel = ravel_pytree(y0)
+    T = ts.shape[0]
+    ybar = jax.tree.map(
+        lambda y, g: None if y is None else (jnp.zeros((T,) + jnp.shape(y), jnp.result_type(y)) if g is None else g),
+        y0, cot[0], is_leaf=lambda x: x is None)
+    Zbar = jax.vmap(lambda yb: ravel_pytree(yb)[0])(ybar)  # (T, d)
+    f, theta = _flat_field(vector_field, unravel, args, p_args)
+    tab = _tableau(solver, all_stages=True)
+    with_h = bool(p_t1)
+    theta0 = jax.tree.map(jnp.zeros_like, theta)
+    carry = (jnp.asarray(T - 1), jnp.zeros_like(z0), theta0, jnp.zeros_like(t1), jnp.zeros_like(ts))
+    if max_steps[1] is None:  # segment by segment, each recomputed from its checkpoint, the last first
+        checkpoints, segments, (last_ts, last_infos, last_n) = residuals
+        plain = _flat_solve_field(vector_field, unravel)
+        segment_steps = max_steps[2]
+        carry = _transpose_steps(f, solver, tab, theta, ts, Zbar, last_ts, last_infos, last_n, segments == 1, True,
+                                 with_h, carry)
+
+        def segment(c):
+            c, carry = c
+            c = c - 1
+            start = jax.tree.map(lambda x: x[c], checkpoints)
+            sol, _ = _segment(plain, solver, rtol, atol, segment_steps, t1, args, start, dense=True)
+            dense = sol.interpolation
+            carry = _transpose_steps(f, solver, tab, theta, ts, Zbar, dense.ts, dense.infos,
+                                     sol.stats["num_accepted_steps"], c == 0, False, with_h, carry)
+            return c, carry
+
+        _, carry = jax.lax.while_loop(lambda c: c[0] > 0, segment, (segments - 1, carry))
+    else:
+        step_ts, infos, n = residuals
+        carry = _transpose_steps(f, solver, tab, theta, ts, Zbar, step_ts, infos, n, True, True, with_h, carry)
+    _, zb, thb, t1b, tsb = carry
     y0bar = jax.tree.map(lambda g, p: g if p else None, unravel(zb), p_y0)
     return y0bar, thb, (t1b if p_t1 else None), (tsb if p_ts else None)
+
+
+# ----------------------------------------------------------------------------------------------
+# The segmented forward pass (DiscreteAdjoint(max_steps=None), the default): diffrax's solve in segments of
+# segment_steps steps, each continuing the last (its solver state, step-size controller state and next step), with
+# a checkpoint at each segment's start; the backward pass recomputes one segment's dense output at a time.
+
+
+class _Continuing(diffrax.AbstractStepSizeController):
+    """``inner`` (the PID controller) that also keeps, in its state, the end of the step it proposes next, as
+    diffrax will take it (clipped to $t_1$ within 100 ulp, as diffrax's loop does): what a solve stopped at its step
+    limit continues from."""
+
+    inner: Any
+    t1: Any
+    t1_floor: Any
+
+    def wrap(self, direction):
+        return _Continuing(self.inner.wrap(direction), self.t1, self.t1_floor)
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        tnext, state = self.inner.init(terms, t0, t1, y0, dt0, args, func, error_order)
+        return tnext, (state, jnp.minimum(tnext, t1))
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        keep, tprev, tnext, jump, state, result = self.inner.adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state[0])
+        tprev_c = jnp.minimum(tprev, self.t1)  # diffrax's _clip_to_end
+        tclip = jnp.where(keep, self.t1, tprev_c + 0.5 * (self.t1 - tprev_c))
+        return keep, tprev, tnext, jump, (state, jnp.where(tnext > self.t1_floor, tclip, tnext)), result
+
+
+def _controller(rtol, atol, t1):
+    floor = t1
+    for _ in range(100):  # t1 - 100 ulp, as diffrax computes it
+        floor = jnp.nextafter(floor, jnp.asarray(-jnp.inf, floor.dtype))
+    return _Continuing(step_size_controller(rtol, atol), t1, floor)
+
+
+def _flat_solve_field(vector_field, unravel):
+    def f(t, z, a):
+        return ravel_pytree(vector_field(t, unravel(z), a))[0]
+
+    return f
+
+
+def _segment(f, solver, rtol, atol, steps, t1, args, start, *, dense):
+    """At most ``steps`` steps of the solve from ``start = (t, z, solver state, controller state, made_jump,
+    next step's end)``; returns the solution and the state it stopped in (the same form)."""
+    t, z, ss, cs, mj, tnext = start
+    # t + (tnext - t) is tnext exactly where the step is no longer than t (Sterbenz), and from t = 0; at t1, any
+    # dt0 past it is clipped to t1 exactly
+    dt0 = jnp.where(tnext >= t1, 2.0 * (t1 - t), tnext - t)
+    saveat = diffrax.SaveAt(t1=True, dense=dense, solver_state=True, controller_state=True, made_jump=True)
+    sol = solve_ode(f, z, args, t0=t, t1=t1, dt0=dt0, saveat=saveat, rtol=rtol, atol=atol, max_steps=steps,
+                    solver=solver, throw=False, stepsize_controller=_controller(rtol, atol, t1), solver_state=ss,
+                    controller_state=cs, made_jump=mj)
+    end = (sol.ts[-1], sol.ys[-1], sol.solver_state, sol.controller_state, sol.made_jump, sol.controller_state[1])
+    return sol, end
+
+
+def _segmented_fwd(vector_field, y0, args, t1, ts, solver, rtol, atol, max_steps, throw, dt0, separation):
+    """The forward pass of the segmented adjoint: segments of ``max_steps[2]`` steps (accepted and rejected), at
+    most ``ceil(max_steps[0] / max_steps[2])`` of them; the outputs at ``ts`` evaluated in each segment's dense
+    output (each from the step that holds it, as diffrax's ``SaveAt(ts)``); a checkpoint at every segment's start
+    (the time, the state, the solver's and the controller's states) for the backward pass, which recomputes the
+    segments with the wrapped solver alone (the closest-approach tracking changes no step)."""
+    z0, unravel = ravel_pytree(y0)
+    f = _flat_solve_field(vector_field, unravel)
+    cap, _, steps = max_steps
+    segments = -(-cap // steps)
+    t0 = jnp.zeros_like(t1)
+    terms = diffrax.ODETerm(f)
+    ctrl = _controller(rtol, atol, t1)
+    tnext, cs = ctrl.init(terms, t0, t1, z0, dt0, args, solver.func, solver.error_order(terms))
+    tnext = jnp.minimum(tnext, t1)
+    ss = solver.init(terms, t0, tnext, z0, args)
+    start = (t0, z0, ss, cs, jnp.asarray(False), tnext)
+    tracked = separation is not None
+
+    def plain_state(state):  # what the backward pass restarts from: the wrapped solver's own state
+        t, z, ss, cs, mj, tn = state
+        return t, z, (ss[0] if tracked else ss), cs, mj, tn
+
+    checkpoints = jax.tree.map(lambda x: jnp.zeros((segments,) + jnp.shape(x), jnp.result_type(x)),
+                               plain_state(start))
+    counts0 = {k: jnp.zeros((), jnp.int64 if jax.config.jax_enable_x64 else jnp.int32)
+               for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")}
+    zs = jnp.zeros((ts.shape[0],) + z0.shape, z0.dtype)
+
+    def going(c):
+        k, result = c[0], c[5]
+        return (k < segments) & ((k == 0) | (result == MAX_STEPS_REACHED))
+
+    def body(c):
+        k, state, checkpoints, zs, counts, _, _ = c
+        checkpoints = jax.tree.map(lambda b, x: b.at[k].set(x), checkpoints, plain_state(state))
+        sol, end = _segment(f, solver, rtol, atol, steps, t1, args, state, dense=True)
+        dense = sol.interpolation  # the last segment's is kept for the backward pass: it is not recomputed
+        ta, tb = state[0], end[0]
+        inside = ((ts > ta) | ((k == 0) & (ts == ta))) & (ts <= tb)
+        values = jax.vmap(lambda tau: sol.evaluate(tau))(jnp.clip(ts, ta, tb))
+        zs = jnp.where(inside[:, None], values, zs)
+        counts = {key: v + sol.stats[key] for key, v in counts.items()}
+        last = (dense.ts, dense.infos, sol.stats["num_accepted_steps"])
+        return k + 1, end, checkpoints, zs, counts, sol.result._value, last
+
+    init = (jnp.asarray(0), start, checkpoints, zs, counts0, jnp.asarray(0, jnp.int32), None)
+    shapes = jax.eval_shape(lambda: body(init))  # the step counts' dtypes (diffrax's) and the dense output's shapes
+    counts0 = {key: jnp.zeros(v.shape, v.dtype) for key, v in shapes[4].items()}
+    last0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[6])
+    init = init[:4] + (counts0, init[5], last0)
+    k, end, checkpoints, zs, counts, code, last = jax.lax.while_loop(going, body, init)
+    result = eqx.tree_at(lambda r: r._value, diffrax.RESULTS.successful, code)  # the last segment's
+    if throw:
+        zs = eqx.error_if(zs, code != 0, f"{OUT_OF_STEPS} {segments * steps} steps (or failed)")
+    counts["max_steps"] = cap
+    closest = end[2][1] if tracked else None
+    out = (jax.vmap(unravel)(zs), _counts(counts), result, closest)
+    return out, (checkpoints, k, last)
 
 
 def saved_states(vector_field, solver, y0, args, t1, ts, *, rtol, atol, max_steps: int, adjoint: DiscreteAdjoint,
@@ -401,7 +583,8 @@ def saved_states(vector_field, solver, y0, args, t1, ts, *, rtol, atol, max_step
         fixed = jax.tree.map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, separation[0])
         separation = (fixed,) + tuple(separation[1:])
     ys, stats, result, closest = _saved((y0, args, t1, ts), vector_field, solver, rtol, atol,
-                                        (max_steps, adjoint.max_steps), throw, progress_meter, dt0, separation)
+                                        (max_steps, adjoint.max_steps, adjoint.segment_steps), throw,
+                                        progress_meter, dt0, separation)
     closest = jax.lax.stop_gradient(closest)  # documented: the closest approach carries no gradient here
     return SavedSolution(ts=ts, ys=ys, stats={**stats, "max_steps": max_steps}, result=result,
                          solver_state=(None, closest))
