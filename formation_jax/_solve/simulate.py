@@ -77,10 +77,11 @@ def simulate(scenario: Scenario, *, solver: diffrax.AbstractSolver | None = None
         scenario: from :func:`formation_jax.load_scenario` (or built directly).
         solver: a diffrax solver; default ``diffrax.Tsit5()``.
         adjoint: how reverse mode differentiates the solve: default ``diffrax.RecursiveCheckpointAdjoint()``
-            (``jax.grad``; memory independent of the steps), or :class:`formation_jax.DiscreteAdjoint` (the
-            transposed accepted steps, the outputs' cotangents brought in through the dense interpolation: the
-            same gradient, several times faster to compile). Pass ``diffrax.ForwardMode()`` for ``jax.jvp`` /
-            ``jax.jacfwd``.
+            (``jax.grad``; memory independent of the steps; the closest approach differentiated too), or
+            :class:`formation_jax.DiscreteAdjoint` (the transposed accepted steps, the outputs' cotangents brought
+            in through the dense interpolation: the same gradient, faster to compile and to run, at any horizon
+            in memory that does not grow with it; the closest approach is held fixed). Pass
+            ``diffrax.ForwardMode()`` for ``jax.jvp`` / ``jax.jacfwd``.
         progress_meter: e.g. ``diffrax.TqdmProgressMeter()``; default none.
         max_steps: solver step limit; default ``scenario.simulation.max_steps``.
         throw: if True (default), failing to reach the end (for instance hitting ``max_steps``) raises
