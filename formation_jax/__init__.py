@@ -22,6 +22,7 @@ import importlib.metadata
 from typing import TYPE_CHECKING
 
 from . import _perturbations as perturbations
+from . import actuators as actuators
 from . import plots
 from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._campaigns.checkpoint import CheckpointMismatch as CheckpointMismatch
@@ -132,7 +133,7 @@ __all__ = [
     # the formation vector field (also in fj.relative)
     "FormationState", "ModelParams", "model_params", "formation_vector_field", "initial_state",
     # namespaces
-    "relative", "orbit", "quaternion", "perturbations", "rigid_body", "model_eci", "plots", "linear",
+    "relative", "orbit", "quaternion", "perturbations", "rigid_body", "model_eci", "plots", "linear", "actuators",
 ]
 """The public API: workflow verbs and data types at the top, the seeds' symbols in namespaces
 (``fj.relative.C_t``, ``fj.rigid_body...``). The seed 002 matrices are still reachable at the top level
