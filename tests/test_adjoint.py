@@ -209,9 +209,10 @@ def test_segmented_adjoint_equals_the_stored_one():
     assert steps > 10 * segmented.segment_steps, steps
     assert int(tr_seg.stats["num_rejected_steps"]) > 0
     assert steps == int(tr_ref.stats["num_steps"])  # the segments continue one solve: the same steps
-    np.testing.assert_allclose(j_seg, j_ref, rtol=1e-13)
+    # the same steps from the first (diffrax picks its first step itself): the same trajectory to rounding
+    np.testing.assert_allclose(j_seg, j_ref, rtol=1e-14)
     for name in ("p", "v", "q", "w"):
-        np.testing.assert_allclose(getattr(tr_seg, name), getattr(tr_ref, name), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(getattr(tr_seg, name), getattr(tr_ref, name), rtol=1e-14, atol=1e-14)
     scale = max(float(np.max(np.abs(np.asarray(x)))) for x in jax.tree.leaves(ref))
     for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(ref), jax.tree.leaves(got), strict=True):
         a, b = np.asarray(a), np.asarray(b)
@@ -220,7 +221,7 @@ def test_segmented_adjoint_equals_the_stored_one():
                                    err_msg=jax.tree_util.keystr(path))
     assert abs(float(got.simulation.duration_s)) > 1.0 and abs(float(got.simulation.output_step_s)) > 0.0
     # the step limit is the solve's own: a solve that cannot finish within it is an error, never a truncated gradient
-    short = eqx.tree_at(lambda s: s.simulation.max_steps, sc, 40)
+    short = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, max_steps=40))
     p_short, s_short = eqx.partition(short, eqx.is_inexact_array)
     with pytest.raises(eqx.EquinoxRuntimeError, match="did not finish within"):
         jax.block_until_ready(eqx.filter_jit(jax.grad(lambda p: trajectory_functional(

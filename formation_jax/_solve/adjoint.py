@@ -516,7 +516,11 @@ def _segmented_fwd(vector_field, y0, args, t1, ts, solver, rtol, atol, max_steps
     cap, _, steps = max_steps
     segments = -(-cap // steps)
     t0 = jnp.zeros_like(t1)
-    terms = diffrax.ODETerm(f)
+    # the terms as diffeqsolve hands them to the controller and the solver (wrapped for the direction of time): the
+    # same first step (diffrax's PID controller picks its initial step only for a bare ODETerm, else 0.01)
+    from diffrax._term import WrapTerm
+
+    terms = WrapTerm(diffrax.ODETerm(f), jnp.where(t0 < t1, 1, -1))
     ctrl = _controller(rtol, atol, t1)
     tnext, cs = ctrl.init(terms, t0, t1, z0, dt0, args, solver.func, solver.error_order(terms))
     tnext = jnp.minimum(tnext, t1)
