@@ -186,7 +186,9 @@ class Scenario(eqx.Module):
     """A whole formation problem: one leader, its followers, perturbations and the simulation setup.
 
     Optional sections: ``control`` (a controller Module from :mod:`formation_jax._control`, or None),
-    ``tuning`` (:class:`Tuning` or None) and ``montecarlo`` (dispersions, or None).
+    ``tuning`` (:class:`Tuning` or None), ``montecarlo`` (dispersions, or None) and ``flight``
+    (:class:`formation_jax._flight.FlightSoftware`: sampled control and the followers' hardware, or None:
+    continuous control).
     """
 
     orbit: Orbit
@@ -197,6 +199,7 @@ class Scenario(eqx.Module):
     control: Any = None
     tuning: Tuning | None = None
     montecarlo: MonteCarlo | None = None
+    flight: Any = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -233,6 +236,30 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "constant_torque_body_Nm": ("vector3", [0.0, 0.0, 0.0]),
         "reference_point_body_m": ("vector3", [0.0, 0.0, 0.0]),
         "initial": ("table", None),
+        "propellant_kg": ("number", None),
+        "thrusters": ("tables", None),
+        "wheels": ("tables", None),
+        "maneuvers": ("tables", None),
+    },
+    "followers.thrusters": {
+        "position_m": ("vector3", [0.0, 0.0, 0.0]),
+        "direction": ("vector3", None),
+        "max_thrust_N": ("number", None),
+        "isp_s": ("number", None),
+        "min_on_time_s": ("number", 0.0),
+    },
+    "followers.wheels": {
+        "axis": ("vector3", None),
+        "inertia_kg_m2": ("number", None),
+        "max_torque_Nm": ("number", None),
+        "max_speed_rad_s": ("number", None),
+        "speed_rad_s": ("number", 0.0),
+    },
+    "followers.maneuvers": {
+        "t_s": ("number", None),
+        "dv_m_s": ("vector3", None),
+        "frame": ("string", "lvlh"),
+        "isp_s": ("number", None),
     },
     "followers.initial": {
         "position_m": ("vector3", [0.0, -10.0, 0.0]),
@@ -258,6 +285,12 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "kd": ("vector6", None),
         "max_force_N": ("number", None),
         "max_torque_Nm": ("number", None),
+        # flight software (formation_jax._flight.config): sampled control, the thrusters' modulator
+        "period_s": ("number", None),
+        "latency_s": ("number", 0.0),
+        "modulator": ("string", "none"),
+        "level_on": ("number", 0.75),
+        "level_off": ("number", 0.25),
     },
     "tuning": {
         "steps": ("integer", 100),
@@ -381,6 +414,11 @@ def _convert(ctx: _Ctx, key: str, kind: str, x: Any):
         if not isinstance(x, dict):
             raise ctx.fail(key, f"expected a table, got {_show(x)}")
         return x
+    if kind == "tables":
+        if not isinstance(x, list) or not all(isinstance(t, dict) for t in x):
+            raise ctx.fail(key, f"expected an array of tables ([[{key.split('[')[0]}.{key.rsplit('.', 1)[-1]}]]), "
+                                f"got {_show(x)}")
+        return x
     raise AssertionError(kind)
 
 
@@ -426,11 +464,11 @@ def _check_inertia(ctx: _Ctx, key: str, J: list[list[float]]) -> np.ndarray:
     return J
 
 
-def _check_unit(ctx: _Ctx, key: str, q: list[float]) -> np.ndarray:
+def _check_unit(ctx: _Ctx, key: str, q: list[float], what: str = "attitude quaternion") -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     norm = math.hypot(*q)  # no overflow for entries near 1e308
     if abs(norm - 1.0) > 1e-6:
-        raise ctx.fail(key, f"attitude quaternion is not unit (norm {norm:.9g}; |norm - 1| > 1e-6)")
+        raise ctx.fail(key, f"{what} is not unit (norm {norm:.9g}; |norm - 1| > 1e-6)")
     return q / norm
 
 
@@ -640,13 +678,24 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         max_steps=st["max_steps"], model=st["model"], form=st["form"],
     )
     control = _read_control(ctx, data) if "control" in data else None
+    flight = _read_flight(ctx, data, fl, followers, T, control is not None)
     tuning = _read_tuning(ctx, data["tuning"]) if "tuning" in data else None
     if tuning is not None and control is None:
         raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with control.kind = "pd" or '
                                  '"passivity" (the default kind is "none")')
     montecarlo = _read_montecarlo(ctx, data["montecarlo"]) if "montecarlo" in data else None
     return Scenario(orbit, leader, followers, perturbations, simulation, control=control, tuning=tuning,
-                    montecarlo=montecarlo)
+                    montecarlo=montecarlo, flight=flight)
+
+
+def _read_flight(ctx: _Ctx, data: dict, followers_tables: list, followers: Followers, duration_s: float,
+                 has_controller: bool):
+    """``Scenario.flight`` (:func:`formation_jax._flight.config.read_flight`), or None without its keys."""
+    from ._flight.config import read_flight
+
+    raw = data.get("control")
+    c = _read_table(ctx, "control", raw, "control") if raw is not None else None
+    return read_flight(ctx, c, set(raw or ()), followers_tables, followers, duration_s, has_controller)
 
 
 def _read_montecarlo(ctx: _Ctx, table) -> MonteCarlo:

@@ -133,19 +133,7 @@ def schmitt_on_times(
                    level_on=l_on)
 
     def tick(on_last, f_k):
-        # "Do not allow thrust requests less than zero", then T_on = f / F * dt (see _divisor)
-        t = jnp.where(f_k < 0.0, 0.0, f_k / _divisor(f_k < 0.0, F) * dt)
-        below = t < t_min
-        level = t / _divisor(~below, t_min)  # only looked at where t < t_min, so where t_min > 0
-        switch_on = level >= l_on
-        switch_off = level <= l_off
-        # request below the minimum on-time: the Schmitt trigger (the first true test wins, as in the C's else-ifs)
-        on_below = jnp.where(switch_on, True, jnp.where(switch_off, False, on_last))
-        t_below = jnp.where(on_below, t_min, 0.0)
-        saturated = t >= dt
-        t_out = jnp.where(below, t_below, jnp.where(saturated, OVERSATURATION * dt, t))
-        on_next = jnp.where(below, on_below, True)  # at or above the minimum on-time the thruster is on
-        return on_next, t_out
+        return schmitt_tick(on_last, f_k, F, dt, t_min, l_on, l_off)
 
     on0 = jnp.zeros(force.shape[1], dtype=bool)  # Reset(): lastThrustState = BOOL_FALSE
     _, on_times = jax.lax.scan(tick, on0, force)
@@ -211,23 +199,50 @@ def remainder_on_times(
         "remainder_on_times", force_N, {"max_thrust_N": max_thrust_N, "min_on_time_s": min_on_time_s}, period_s
     )
 
+    def tick(carried, f_k):
+        return remainder_tick(carried, f_k, F, dt, t_min)
+
+    r0 = jnp.zeros(force.shape[1], dtype=force.dtype)  # Reset(): pulseRemainder = 0
+    _, on_times = jax.lax.scan(tick, r0, force)
+    return on_times
+
+
+# ---- one tick (what the sampled loop of formation_jax._flight calls at each control tick)
+
+
+def schmitt_tick(on_last, f_k, F, dt, t_min, l_on, l_off):
+    """One tick of :func:`schmitt_on_times`: ``(the thrusters' new on/off state, their on-time requests)`` from
+    the last state ``on_last`` (bool) and the requests ``f_k`` (the same shape)."""
+    # "Do not allow thrust requests less than zero", then T_on = f / F * dt (see _divisor)
+    t = jnp.where(f_k < 0.0, 0.0, f_k / _divisor(f_k < 0.0, F) * dt)
+    below = t < t_min
+    level = t / _divisor(~below, t_min)  # only looked at where t < t_min, so where t_min > 0
+    switch_on = level >= l_on
+    switch_off = level <= l_off
+    # request below the minimum on-time: the Schmitt trigger (the first true test wins, as in the C's else-ifs)
+    on_below = jnp.where(switch_on, True, jnp.where(switch_off, False, on_last))
+    t_below = jnp.where(on_below, t_min, 0.0)
+    saturated = t >= dt
+    t_out = jnp.where(below, t_below, jnp.where(saturated, OVERSATURATION * dt, t))
+    on_next = jnp.where(below, on_below, True)  # at or above the minimum on-time the thruster is on
+    return on_next, t_out
+
+
+def remainder_tick(carried, f_k, F, dt, t_min):
+    """One tick of :func:`remainder_on_times`: ``(the carried remainder times the minimum on-time, the on-time
+    requests)`` from the carried value and the requests ``f_k``."""
     # The carry is pulseRemainder * thrMinFireTime, formed when the remainder is stored (the product the C forms
     # at the next call). So the sum t + carried is, as in the C, of two rounded terms: neither is a product in the
     # loop's body (the clamp's select stands between f / F * dt and the sum, the carried product comes from the
     # previous tick), and the CPU compiler cannot fuse either into a multiply-add, rounded once, an ulp off, and
     # a tie decided differently: Basilisk's own unit test has one, four quarters of a minimum pulse.
-    def tick(carried, f_k):
-        # "Do not allow thrust requests less than zero", then T_on = f / F * dt (see _divisor)
-        t = jnp.where(f_k < 0.0, 0.0, f_k / _divisor(f_k < 0.0, F) * dt)
-        t = t + carried  # "Add in remainder from the last control step"
-        below = t < t_min
-        remainder = jnp.where(below, t / _divisor(~below, t_min), 0.0)  # where t < t_min, so t_min > 0
-        t_out = jnp.where(below, 0.0, jnp.where(t >= dt, OVERSATURATION * dt, t))
-        return remainder * t_min, t_out
-
-    r0 = jnp.zeros(force.shape[1], dtype=force.dtype)  # Reset(): pulseRemainder = 0
-    _, on_times = jax.lax.scan(tick, r0, force)
-    return on_times
+    # "Do not allow thrust requests less than zero", then T_on = f / F * dt (see _divisor)
+    t = jnp.where(f_k < 0.0, 0.0, f_k / _divisor(f_k < 0.0, F) * dt)
+    t = t + carried  # "Add in remainder from the last control step"
+    below = t < t_min
+    remainder = jnp.where(below, t / _divisor(~below, t_min), 0.0)  # where t < t_min, so t_min > 0
+    t_out = jnp.where(below, 0.0, jnp.where(t >= dt, OVERSATURATION * dt, t))
+    return remainder * t_min, t_out
 
 
 # ---- inputs

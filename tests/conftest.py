@@ -30,11 +30,11 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 # The units are handed out in the order below, longest first (the order of the durations pytest prints at the end
 # of a run on a 2-core machine), so that no long unit starts last while the other worker idles; a file not listed
 # follows in collection order. A stale list costs balance only, never a result.
-LONGEST_FIRST = ("test_adjoint.py", "test_distributed.py", "test_formulations.py", "test_notebooks.py[03", "test_notebooks.py[04",
-                 "test_notebooks.py[06", "test_perturbed_leader_truth.py", "test_perturbed_leader.py",
-                 "test_control.py", "test_notebooks.py[05", "test_montecarlo.py", "test_cache.py",
-                 "test_notebooks.py[02", "test_notebooks.py[01", "test_stm.py", "test_closest_approach.py",
-                 "test_inertial_truth.py")
+LONGEST_FIRST = ("test_adjoint.py", "test_distributed.py", "test_formulations.py", "test_notebooks.py[03",
+                 "test_notebooks.py[04", "test_notebooks.py[06", "test_flight.py", "test_perturbed_leader_truth.py",
+                 "test_perturbed_leader.py", "test_control.py", "test_notebooks.py[05", "test_montecarlo.py",
+                 "test_cache.py", "test_notebooks.py[02", "test_notebooks.py[01", "test_stm.py",
+                 "test_closest_approach.py", "test_inertial_truth.py")
 
 
 def _unit(item) -> str:

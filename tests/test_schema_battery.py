@@ -23,6 +23,13 @@ BASE = {
 WRONG = {  # a value of another kind, per kind
     "number": "fast", "integer": 1.5, "bool": "yes", "string": 3, "vector3": [1.0, 2.0], "vector4": [1.0, 0.0, 0.0],
     "vector6": [1.0] * 5, "matrix3": [[1.0, 0.0], [0.0, 1.0]], "table": 7,
+    "tables": {"t_s": 1.0},
+}
+
+HARDWARE = {  # a valid entry of each array of tables in [[followers]] (they need sampled control)
+    "thrusters": {"direction": [1.0, 0.0, 0.0], "max_thrust_N": 0.05},
+    "wheels": {"axis": [0.0, 0.0, 1.0], "inertia_kg_m2": 1e-3, "max_torque_Nm": 1e-3, "max_speed_rad_s": 600.0},
+    "maneuvers": {"t_s": 10.0, "dv_m_s": [0.0, 0.01, 0.0]},
 }
 
 
@@ -35,6 +42,12 @@ def _where(section: str):
         return data, data["followers"][0]["initial"], "followers[0].initial"
     if section == "montecarlo.dispersion":
         return data, data["montecarlo"]["dispersion"], "montecarlo.dispersion"
+    if section.startswith("followers."):  # an array of tables of the follower: one valid entry
+        kind = section.split(".")[1]
+        entry = copy.deepcopy(HARDWARE[kind])
+        data["followers"][0][kind] = [entry]
+        data["control"]["period_s"] = 1.0
+        return data, entry, f"followers[0].{kind}[0]"
     return data, data[section], section
 
 
@@ -44,6 +57,8 @@ CASES = [(section, key, kind) for section, keys in SCHEMA.items() for key, (kind
 
 def test_the_base_scenario_is_valid():
     fj.scenario_from_dict(copy.deepcopy(BASE), "base.toml")
+    for section in HARDWARE:
+        fj.scenario_from_dict(_where(f"followers.{section}")[0], "base.toml")
 
 
 @pytest.mark.parametrize("section,key,kind", CASES, ids=[f"{s}.{k}" for s, k, _ in CASES])

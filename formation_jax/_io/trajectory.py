@@ -32,6 +32,12 @@ class Trajectory(eqx.Module):
     :mod:`formation_jax._solve.closest_approach`): ``min_separation_m`` (n,) each follower's smallest distance
     from the leader [m] and ``min_separation_t_s`` (n,) when; ``min_follower_separation_m`` (n, n) and
     ``min_follower_separation_t_s`` (n, n) the same between followers (``inf`` and ``nan`` on the diagonal).
+
+    Flight software (``scenario.flight``; None without it: conventions.md, "Flight software"): ``mass_kg``,
+    ``delta_v_m_s`` (T, n) each follower's mass and cumulative delta-v (firings and manoeuvres) [kg, m/s],
+    ``wheel_speed_rad_s`` (T, n, W) its wheels' speeds; per control tick ``commanded_force_N`` (ticks, n, 3) the
+    controller's force (LVLH) and ``thrust_on_time_s`` (ticks, n, J) what each thruster fired in the tick's window
+    (clipped to the period, the propellant and the end of the run).
     """
 
     t: Float[Array, " T"]
@@ -52,6 +58,11 @@ class Trajectory(eqx.Module):
     min_separation_t_s: Float[Array, " n"] | None = None
     min_follower_separation_m: Float[Array, "n n"] | None = None
     min_follower_separation_t_s: Float[Array, "n n"] | None = None
+    mass_kg: Float[Array, "T n"] | None = None
+    delta_v_m_s: Float[Array, "T n"] | None = None
+    wheel_speed_rad_s: Float[Array, "T n W"] | None = None
+    commanded_force_N: Float[Array, "ticks n 3"] | None = None
+    thrust_on_time_s: Float[Array, "ticks n J"] | None = None
 
     def closest_approach_lines(self) -> list[str]:
         """The closest approaches as lines of text, one per follower (what the command prints)."""

@@ -7,21 +7,25 @@ differentiable in reverse mode by the transposed Runge-Kutta steps (:mod:`format
 
 from __future__ import annotations
 
+from typing import Any
+
 import diffrax
 import equinox as eqx
 import jax
+import jax.numpy as jnp
+import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
 from .._scenario import Scenario
 from .adjoint import DiscreteAdjoint, saved_states
 from .closest_approach import of_solution as closest_approach  # noqa: F401  (read by Monte Carlo)
 from .closest_approach import wrap
-from .ode import solve_ode
+from .ode import DEFAULT_SOLVER, solve_ode
 
 
 def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjoint=None, progress_meter=None,
               max_steps=None, throw=True, dt0=None, flatten: bool = False, separation=None,
-              separation_linear: bool = True) -> diffrax.Solution:
+              separation_linear: bool = True, flight=None) -> diffrax.Solution:
     """:func:`formation_jax._solve.ode.solve_ode` at the scenario's tolerances and step limit, saving at ``ts`` (or
     only at ``t1`` when ``ts`` is None); ``adjoint`` a diffrax adjoint or a :class:`DiscreteAdjoint` (then a
     :class:`formation_jax._solve.adjoint.SavedSolution` with the fields the engines read).
@@ -35,9 +39,17 @@ def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjo
 
     ``separation(y) -> (positions (n, 3), their rates (n, 3))`` of the followers relative to the leader: track
     the closest approach of every pair in continuous time (:mod:`formation_jax._solve.closest_approach`; linear in
-    the state when ``separation_linear``); read it with :func:`closest_approach`."""
+    the state when ``separation_linear``); read it with :func:`closest_approach`.
+
+    ``flight = (view, kick, model)``: the engine's hooks of :class:`formation_jax._flight.loop.Loop`, to run the
+    scenario's flight software (``sc.flight``) in the solve (:func:`_integrate_flight`); the solution's ``ys`` are
+    then ``(states, FlightOutputs)``."""
     max_steps = sc.simulation.max_steps if max_steps is None else max_steps
     n = sc.followers.count
+    if flight is not None and sc.flight is not None:
+        return _integrate_flight(sc, vector_field, y0, args, flight, t1=t1, ts=ts, solver=solver, adjoint=adjoint,
+                                 progress_meter=progress_meter, max_steps=max_steps, throw=throw, dt0=dt0,
+                                 flatten=flatten, separation=separation, separation_linear=separation_linear)
     if isinstance(adjoint, DiscreteAdjoint):
         if ts is None:
             raise ValueError("DiscreteAdjoint with the final state only: use formation_jax._solve.adjoint.final_state")
@@ -63,6 +75,91 @@ def integrate(sc: Scenario, vector_field, y0, args, *, t1, ts, solver=None, adjo
     return solve_ode(vector_field, y0, args, t1=t1, saveat=_saveat(ts, keep), rtol=sc.simulation.rtol,
                      atol=sc.simulation.atol, max_steps=max_steps, solver=solver, adjoint=adjoint,
                      progress_meter=progress_meter, throw=throw, dt0=dt0)
+
+
+class FlightOutputs(eqx.Module):
+    """What the flight software adds to a solve (``shared/spec/conventions.md``, "Flight software"): at the output
+    times ``mass_kg``, ``delta_v_m_s`` (T, n) and ``wheel_speed_rad_s`` (T, n, W); at the ticks
+    ``commanded_force_N`` (ticks, n, 3, LVLH: the controller's force) and ``thrust_on_time_s`` (ticks, n, J: what
+    each thruster fired in the tick's window, clipped to the period, the propellant and the end of the run)."""
+
+    mass_kg: Any
+    delta_v_m_s: Any
+    wheel_speed_rad_s: Any
+    commanded_force_N: Any
+    thrust_on_time_s: Any
+
+
+def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, solver, adjoint, progress_meter,
+                      max_steps, throw, dt0, flatten, separation, separation_linear):
+    """:func:`integrate` with the scenario's flight software in the loop (:mod:`formation_jax._flight.loop`)."""
+    from .._flight.loop import EventClip, FlightSolver, Loop
+
+    if isinstance(adjoint, DiscreteAdjoint):
+        raise ValueError("formation_jax.DiscreteAdjoint does not yet differentiate a solve with flight software "
+                         "([control] period_s, thrusters, wheels or manoeuvres): use "
+                         "diffrax.RecursiveCheckpointAdjoint() (simulate's default) or diffrax.ForwardMode()")
+    view, kick, model = flight
+    fsw = sc.flight
+    n = sc.followers.count
+    unravel = None
+    if flatten:  # one flat array state (see integrate's docstring), the hooks on the pytree
+        y0, unravel = ravel_pytree(y0)
+        field0 = vector_field
+
+        def vector_field(t, z, a):
+            return ravel_pytree(field0(t, unravel(z), a))[0]
+
+        view0, kick0 = view, kick
+
+        def view(z, p):
+            return view0(unravel(z), p)
+
+        def kick(z, dv, p):
+            return ravel_pytree(kick0(unravel(z), dv, p))[0]
+
+    loop = Loop(fsw, sc.simulation.duration_s, view, kick, model)
+    dtype = jax.tree.leaves(y0)[0].dtype
+    state0, _ = loop.process(jnp.zeros((), dtype), (y0, loop.initial_memory(n, dtype)), args)
+    solver = FlightSolver(DEFAULT_SOLVER() if solver is None else solver, loop)
+    if separation is not None:
+        plant = (lambda s: separation(unravel(s[0]))) if flatten else (lambda s: separation(s[0]))
+        solver = wrap(solver, plant, n, linear=separation_linear, adjoint=adjoint)
+    controller = EventClip(diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol,
+                                                 norm=_plant_norm), loop)
+    T = sc.simulation.duration_s
+    subs = [diffrax.SubSaveAt(t1=ts is None, ts=ts)]
+    if fsw.sampled:
+        P, L = fsw.period_s, fsw.latency_s
+        tk = P * jnp.arange(fsw.num_ticks, dtype=dtype)
+        subs += [diffrax.SubSaveAt(ts=jnp.minimum(tk + 0.5 * P, T), fn=lambda t, s, a: s[1].commanded),
+                 diffrax.SubSaveAt(ts=jnp.minimum(tk + L + 0.5 * P, T),
+                                   fn=lambda t, s, a: (s[1].pulse_end, s[1].window))]
+    sol = solve_ode(loop.field(vector_field), state0, args, t1=t1,
+                    saveat=diffrax.SaveAt(subs=subs, solver_state=separation is not None), rtol=sc.simulation.rtol,
+                    atol=sc.simulation.atol, max_steps=max_steps, solver=solver, adjoint=adjoint,
+                    progress_meter=progress_meter, throw=throw, dt0=dt0, stepsize_controller=controller)
+    ys, m = sol.ys[0]
+    if flatten:
+        ys = jax.vmap(unravel)(ys)
+    m_f = model(args[0]).m_f
+    J = fsw.hardware.thrusters
+    if fsw.sampled:
+        commanded = sol.ys[1]
+        pulse_end, window = sol.ys[2]
+        fired = jnp.clip(jnp.minimum(pulse_end, T) - window[:, None, None], 0.0, None)
+        on_time = jnp.where((tk + L < T)[:, None, None], fired, 0.0)
+    else:
+        commanded = jnp.zeros((0, n, 3), dtype)
+        on_time = jnp.zeros((0, n, J), dtype)
+    out = FlightOutputs(mass_kg=m_f - m.spent, delta_v_m_s=m.delta_v, wheel_speed_rad_s=m.wheel_speed,
+                        commanded_force_N=commanded, thrust_on_time_s=on_time)
+    return eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[0], (ys, out)))
+
+
+def _plant_norm(scaled_error):
+    """The step-size controller's error norm over the plant's state alone (the loop's memory has no error)."""
+    return optx.rms_norm(scaled_error[0])
 
 
 def _saveat(ts, solver_state: bool) -> diffrax.SaveAt:

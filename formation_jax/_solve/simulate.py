@@ -40,17 +40,40 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
                       max_steps=max_steps, throw=throw, dt0=dt0)
     sol = integrate(sc, formation_vector_field, initial_state(sc, prm), (prm, inputs), t1=sc.simulation.duration_s,
                     ts=output_times(sc), solver=solver, adjoint=adjoint, progress_meter=progress_meter,
-                    max_steps=max_steps, throw=throw, dt0=dt0, flatten=prm.leader, separation=_relative_motion)
+                    max_steps=max_steps, throw=throw, dt0=dt0, flatten=prm.leader, separation=_relative_motion,
+                    flight=RELATIVE_HOOKS)
     ys: FormationState = sol.ys
+    flight = {}
+    if sc.flight is not None:
+        ys, out = ys
+        flight = {k: getattr(out, k) for k in ("mass_kg", "delta_v_m_s", "wheel_speed_rad_s", "commanded_force_N",
+                                               "thrust_on_time_s")}
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l), w_l=w_l,
         r_l=r_l, v_l=v_l, omega_l=omega_l, q_norm=jnp.linalg.norm(ys.q, axis=-1), stats=sol.stats,
-        result=result_code(sol), **trajectory_fields(sol, sc.followers.count),
+        result=result_code(sol), **trajectory_fields(sol, sc.followers.count), **flight,
     )
 
 
 _solve_cached = cached_program(_solve, "simulate")
+
+
+def _relative_view(y: FormationState, prm):
+    """What the relative model's vector field gives its ``inputs``: the state itself, its leader kinematics and
+    the parameters (the flight software's view, :class:`formation_jax._flight.loop.Loop`)."""
+    from .._models.relative.dynamics import leader_kinematics
+
+    return y, leader_kinematics(y, prm), prm
+
+
+def _relative_kick(y: FormationState, dv_lvlh, prm):
+    """The state with each follower's velocity changed by ``dv_lvlh`` (an impulse: LVLH's own motion unchanged)."""
+    return eqx.tree_at(lambda y: y.v, y, y.v + dv_lvlh)
+
+
+RELATIVE_HOOKS = (_relative_view, _relative_kick, lambda prm: prm)
+"""The relative model's hooks of the flight-software loop (:func:`formation_jax._solve.integrate.integrate`)."""
 
 
 def _relative_motion(y: FormationState):
