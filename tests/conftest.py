@@ -37,6 +37,38 @@ LONGEST_FIRST = ("test_adjoint.py", "test_distributed.py", "test_formulations.py
                  "test_closest_approach.py", "test_inertial_truth.py")
 
 
+# ---- the long tier: outside the default run (and so outside .ci/run), run with `pytest -m long` (every test:
+# `pytest -m "long or not long"`). Each one repeats, on another form, tableau or model, a check that stays in the
+# default run; together they are about a third of the suite's time on a 2-core machine (the durations of
+# `pytest --durations=0` on it), which the default run keeps under 20 minutes.
+LONG = (
+    "tests/test_adjoint.py::test_other_tableau_and_vmap",  # Dopri5 and vmap; Tsit5 is checked in the default run
+    "tests/test_adjoint.py::test_whole_scenario_gradient_matches_forward_mode",  # every leaf; the gains stay
+    "tests/test_adjoint.py::test_a_diffrax_adjoint_dispatched_by_the_package_and_batched_through_simulate",
+    "tests/test_cache.py::test_tune_command_is_cached_and_a_failed_solve_is_a_clear_error",  # simulate's stays
+    "tests/test_cache.py::test_no_cache_and_off_give_the_same_bytes",  # cold/warm/no-cache bytes stay
+    "tests/test_perturbed_leader.py::test_reverse_mode_matches_central_differences",  # forward = reverse stays
+    "tests/test_perturbed_leader.py::test_tracking_cost_and_its_gradient_with_a_perturbed_leader",
+    "tests/test_perturbed_leader_truth.py::test_perturbed_free_leader_matches_inertial_truth[absolute-form2",
+    "tests/test_perturbed_leader_truth.py::test_perturbed_free_leader_matches_inertial_truth[absolute-form3",
+    "tests/test_perturbed_leader_truth.py::test_perturbed_free_leader_matches_inertial_truth[absolute-form4",
+    "tests/test_perturbed_leader_truth.py::test_perturbed_lvlh_leader_matches_inertial_truth[absolute-form4",
+    "tests/test_montecarlo.py::test_command_killed_part_way_resumes_to_the_same_bytes",  # the API's resume stays
+    "tests/test_montecarlo.py::test_four_cpu_devices_give_the_same_results_to_rounding",  # test_distributed stays
+    "tests/test_closest_approach.py::test_gradient_against_central_differences",
+    "tests/test_closest_approach.py::test_perturbed_leader_against_a_fine_grid",
+    "tests/test_control.py::test_cost_gradient_matches_finite_differences_and_forward_mode[passivity",  # pd stays
+    "tests/test_formulations.py::test_trajectory_gradient_through_absolute_form_4",
+    "tests/test_formulations.py::test_free_leader_matches_relative_and_truth[absolute-form2",
+    "tests/test_stm.py::test_twelve_by_twelve_with_the_attitude",
+    "tests/test_stm.py::test_every_model_gives_the_same_stm[absolute",  # relative-eci stays
+    "tests/test_figure_process.py::test_the_child_writes_what_this_process_draws[True",  # [False] stays
+    "tests/test_model.py::test_model_grads",
+    "tests/test_notebooks.py::test_notebook_runs[04_model_forms.ipynb",
+    "tests/test_notebooks.py::test_notebook_runs[06_formation_design.ipynb",
+)
+
+
 def _unit(item) -> str:
     """The unit of work of a test: its file, or for a notebook's run, the notebook."""
     file = item.nodeid.split("::")[0]
@@ -57,4 +89,6 @@ def _rank(unit: str) -> int:
 def pytest_collection_modifyitems(config, items):
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_unit(item)))
+        if item.nodeid.startswith(LONG):
+            item.add_marker(pytest.mark.long)
     items.sort(key=lambda item: _rank(_unit(item)))  # stable: collection order within a unit and among the rest
