@@ -285,3 +285,26 @@ def test_latency_without_a_period_is_an_error():
 def test_the_discrete_adjoint_refuses_flight_software_with_the_adjoints_that_work(cw):
     with pytest.raises(ValueError, match="RecursiveCheckpointAdjoint"):
         fj.simulate(cw, adjoint=fj.DiscreteAdjoint())
+
+
+def test_flight_software_needs_the_relative_model():
+    d = copy.deepcopy(CW)
+    d["simulation"]["model"] = "absolute"
+    with pytest.raises(fj.ScenarioError, match='simulation.model: flight software .* model = "relative"'):
+        fj.scenario_from_dict(d, "bad.toml")
+
+
+def test_tune_lowers_the_cost_through_schmitt_pulses_and_wheels():
+    d = copy.deepcopy(THRUSTERS)
+    f = d["followers"][0]
+    f["thrusters"] = _axis_thrusters(min_on=0.05)
+    f["wheels"] = [{"axis": a, "inertia_kg_m2": 2e-3, "max_torque_Nm": 5e-3, "max_speed_rad_s": 600.0}
+                   for a in ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0])]
+    d["control"].update(modulator="schmitt", kp=[1e-3] * 3 + [1e-5] * 3, kd=[0.1] * 3 + [1e-3] * 3)
+    d["tuning"] = {"steps": 4, "learning_rate": 0.2, "horizon_s": 60.0, "weight_attitude": 10.0,
+                   "weight_control": 1.0}
+    sc = fj.scenario_from_dict(d, "tune.toml")
+    tuned, history = fj.tune(sc, progress=False)
+    # every step downhill, through the deadband's straight-through surrogate (the notebook halves it at full size)
+    assert np.all(np.diff(history) < 0.0) and history[-1] < 0.95 * history[0], history
+    assert float(fj.tracking_cost(tuned)) == pytest.approx(history[-1], rel=1e-12)

@@ -92,6 +92,8 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     w = cost_weights(scenario)
     prm = model_params(scenario)
     y0 = (initial_state(scenario, prm), jnp.zeros_like(w.horizon_s))
+    if scenario.flight is not None:
+        return _flight_cost(scenario, prm, w, y0, solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw)
     args = (prm, scenario.control, w)
     if adjoint is None:
         adjoint = default_adjoint()
@@ -104,6 +106,40 @@ def tracking_cost(scenario: Scenario, *, solver=None, adjoint=None, max_steps=No
     sol = integrate(scenario, cost_vector_field, y0, args, t1=w.horizon_s, ts=None,
                     solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw, flatten=prm.leader)
     return sol.ys[1][-1]
+
+
+def _flight_vector_field(t, yc, args):
+    """:func:`cost_vector_field` in the flight-software loop: ``args = ((prm, weights, controller), inputs)``, the
+    inputs those the loop applies (:class:`formation_jax._flight.loop.Held`), so the cost's control term is the
+    force and torque that act (held, fired, the wheels')."""
+    (prm, w, controller), inputs = args
+    y, _ = yc
+    lk = leader_kinematics(y, prm)
+    F, tau = inputs(t, y, lk, prm)
+    return state_derivative(y, prm, lk, F, tau), running_cost(y, controller, F, tau, w)
+
+
+def _flight_view(yc, params):
+    prm = params[0]
+    return yc[0], leader_kinematics(yc[0], prm), prm
+
+
+def _flight_kick(yc, dv_lvlh, params):
+    return eqx.tree_at(lambda y: y.v, yc[0], yc[0].v + dv_lvlh), yc[1]
+
+
+def _flight_cost(scenario: Scenario, prm, w, y0, *, solver, adjoint, max_steps, throw):
+    """J with the scenario's flight software in the loop (:mod:`formation_jax._flight.loop`), differentiated by
+    diffrax's ``RecursiveCheckpointAdjoint`` where a :class:`DiscreteAdjoint` is asked for (or none): the
+    package's discrete adjoint does not yet see the loop's events."""
+    import diffrax
+
+    if adjoint is None or isinstance(adjoint, DiscreteAdjoint):
+        adjoint = diffrax.RecursiveCheckpointAdjoint()
+    sol = integrate(scenario, _flight_vector_field, y0, ((prm, w, scenario.control), scenario.control),
+                    t1=w.horizon_s, ts=None, solver=solver, adjoint=adjoint, max_steps=max_steps, throw=throw,
+                    flatten=prm.leader, flight=(_flight_view, _flight_kick, lambda p: p[0]))
+    return sol.ys[0][1][-1]
 
 
 tracking_cost_program = cached_program(eqx.filter_jit(tracking_cost), "tracking_cost")

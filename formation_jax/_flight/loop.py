@@ -236,14 +236,19 @@ class Loop(eqx.Module):
         fsw, hw = self.fsw, self.fsw.hardware
         present = hw.thruster_present > 0
         F = jnp.where(present, hw.max_thrust_N, 1.0)
+        ideal = jnp.where(present, f / F * fsw.period_s, 0.0)
         if fsw.modulator == "none":
-            return jnp.where(present, f / F * fsw.period_s, 0.0), state
+            return ideal, state
         if fsw.modulator == "schmitt":
             on_next, t = actuators.schmitt_tick(state > 0.5, f, F, fsw.period_s, hw.min_on_time_s, fsw.level_on,
                                                 fsw.level_off)
-            return jnp.where(present, t, 0.0), jnp.where(on_next, 1.0, 0.0)
-        carried, t = actuators.remainder_tick(state, f, F, fsw.period_s, hw.min_on_time_s)
-        return jnp.where(present, t, 0.0), carried
+            state = jnp.where(on_next, 1.0, 0.0)
+        else:
+            state, t = actuators.remainder_tick(state, f, F, fsw.period_s, hw.min_on_time_s)
+        # the on-times as the modulator gives them, differentiated as the ideal ones (a straight-through surrogate:
+        # the deadband and the hysteresis have no useful derivative; the forward simulation is exact)
+        t = jnp.where(present, t, 0.0)
+        return ideal + jax.lax.stop_gradient(t - ideal), state
 
     def _apply(self, m: Memory) -> Memory:
         r"""The pending command from its start $t_a$: held force and torque, each thruster firing for its on-time

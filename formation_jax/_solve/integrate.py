@@ -118,7 +118,7 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
         def kick(z, dv, p):
             return ravel_pytree(kick0(unravel(z), dv, p))[0]
 
-    loop = Loop(fsw, sc.simulation.duration_s, view, kick, model)
+    loop = Loop(fsw, t1, view, kick, model)
     dtype = jax.tree.leaves(y0)[0].dtype
     state0, _ = loop.process(jnp.zeros((), dtype), (y0, loop.initial_memory(n, dtype)), args)
     solver = FlightSolver(DEFAULT_SOLVER() if solver is None else solver, loop)
@@ -127,7 +127,7 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
         solver = wrap(solver, plant, n, linear=separation_linear, adjoint=adjoint)
     controller = EventClip(diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol,
                                                  norm=_plant_norm), loop)
-    T = sc.simulation.duration_s
+    T = t1  # the end of this solve (the run's duration, or a tuning horizon)
     subs = [diffrax.SubSaveAt(t1=ts is None, ts=ts)]
     if fsw.sampled:
         P, L = fsw.period_s, fsw.latency_s
