@@ -85,8 +85,8 @@ def test_help_documents_every_option():
                        text=True)
     assert r.returncode == 0
     documented = set(re.findall(r"^  (--[\w-]+|scenario)\b", r.stdout, flags=re.MULTILINE))  # each entry's name
-    for opt in ("--out", "--oem", "--oem-dir", "--aem", "--aem-dir", "--plots", "--no-plots", "--progress",
-                "--no-progress", "--max-steps", "--no-cache", "scenario"):
+    for opt in ("--out", "--oem", "--oem-dir", "--aem", "--aem-dir", "--actuators", "--plots", "--no-plots",
+                "--progress", "--no-progress", "--max-steps", "--no-cache", "scenario"):
         assert opt in documented, opt
     r = subprocess.run([sys.executable, "-m", "formation_jax", "--help"], capture_output=True, text=True)
     assert "simulate" in r.stdout

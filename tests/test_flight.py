@@ -308,3 +308,47 @@ def test_tune_lowers_the_cost_through_schmitt_pulses_and_wheels():
     # every step downhill, through the deadband's straight-through surrogate (the notebook halves it at full size)
     assert np.all(np.diff(history) < 0.0) and history[-1] < 0.95 * history[0], history
     assert float(fj.tracking_cost(tuned)) == pytest.approx(history[-1], rel=1e-12)
+
+
+CW_TOML = """
+[orbit]
+semi_major_axis_km = 6878.137
+eccentricity = 0.0
+[perturbations]
+j2 = false
+drag = false
+[[followers]]
+initial.position_m = [1.0, -1.5, 0.5]
+initial.velocity_m_s = [1e-3, 0.0, -5e-4]
+[control]
+kind = "pd"
+position_m = [0.0, 0.0, 0.0]
+attitude = [1.0, 0.0, 0.0, 0.0]
+kp = [0.002, 0.002, 0.002, 1e-3, 1e-3, 1e-3]
+kd = [0.05, 0.05, 0.05, 1e-2, 1e-2, 1e-2]
+period_s = 10.0
+[simulation]
+duration_s = 2000.0
+output_step_s = 10.0
+"""
+
+
+def test_the_command_writes_the_ticks_and_refuses_them_without_a_period(tmp_path, cw, capsys):
+    from formation_jax._cli.main import main
+
+    scen = tmp_path / "cw.toml"
+    scen.write_text(CW_TOML)
+    rc = main(["simulate", str(scen), "--out", str(tmp_path / "t.csv"), "--actuators", str(tmp_path / "a.csv"),
+               "--no-plots", "--no-progress", "--no-cache"])
+    assert rc == 0
+    header = (tmp_path / "a.csv").read_text().splitlines()[0]
+    assert header == "follower,tick,t_s,Fx_N,Fy_N,Fz_N,mass_kg"  # no thrusters, no wheels: no such columns
+    rows = np.loadtxt(tmp_path / "a.csv", delimiter=",", skiprows=1)
+    tr = fj.simulate(cw)
+    assert rows.shape == (200, 7)
+    np.testing.assert_array_equal(rows[:, 2], np.asarray(tr.tick_t_s))
+    np.testing.assert_allclose(rows[:, 3:6], np.asarray(tr.commanded_force_N[:, 0]), rtol=1e-9, atol=1e-15)
+    assert np.all(rows[:, 6] == 100.0)
+    scen.write_text(CW_TOML.replace("period_s = 10.0", ""))
+    assert main(["simulate", str(scen), "--actuators", str(tmp_path / "b.csv"), "--no-plots"]) == 2
+    assert "--actuators" in capsys.readouterr().err and not (tmp_path / "b.csv").exists()

@@ -54,6 +54,10 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--aem-dir", default=None, metavar="DIR",
                      help="also write the attitudes as single-object AEMs, one per spacecraft: DIR/leader.aem, "
                           "DIR/follower-0.aem, ... (DIR created if missing)")
+    sim.add_argument("--actuators", default=None, metavar="FILE.csv",
+                     help="also write the flight software's ticks (needs [control] period_s): per follower and tick "
+                          "the commanded force, each thruster's on-time, the mass and the wheel speeds; with figures, "
+                          "also flight_software.png (firings, propellant and delta-v, wheel speeds)")
     sim.add_argument("--no-plots", action="store_true", help="do not write figures")
     sim.add_argument("--progress", action="store_true",
                      help="show a progress bar over the simulated time (off by default: most runs take "
@@ -99,6 +103,9 @@ def _simulate(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.max_steps is not None and args.max_steps <= 0:
         raise CommandError("--max-steps must be > 0")
+    if args.actuators is not None and (scenario.flight is None or not scenario.flight.sampled):
+        raise CommandError(f"--actuators: {args.scenario or 'the seed scenario'} has no control ticks: give "
+                           "[control] period_s (sampled control)")
     _check_outputs(args, scenario.followers.count)
     if not args.no_plots:  # the figure processes import matplotlib while this one solves
         from ..plots._process import start_for_command
@@ -181,8 +188,18 @@ def _simulate(args) -> int:
     if args.aem_dir is not None:
         paths = traj.to_aems(args.aem_dir, scenario.orbit.epoch, comments=comments)
         print(f"wrote CCSDS AEM per spacecraft: {os.path.abspath(args.aem_dir)} ({len(paths)} files)")
+    if args.actuators is not None:
+        os.makedirs(os.path.dirname(os.path.abspath(args.actuators)), exist_ok=True)
+        traj.to_actuators_csv(args.actuators)
+        print(f"wrote actuators CSV: {os.path.abspath(args.actuators)}")
     if drawing is not None:
         for path in of_command(args).collect(*drawing):
+            print(f"wrote figure: {os.path.abspath(path)}")
+    if not args.no_plots and scenario.flight is not None and scenario.flight.sampled:
+        from ..plots.trajectory import FIG_FLIGHT, flight_figure, write_figures
+
+        for path in write_figures([(*flight_figure(traj, float(scenario.flight.latency_s)),
+                                    os.path.join(args.plots, FIG_FLIGHT))]):
             print(f"wrote figure: {os.path.abspath(path)}")
     return 0
 
@@ -202,7 +219,7 @@ def _check_outputs(args, num_followers: int) -> None:
         written[key] = option
 
     claim(args.out, "--out")
-    for option, path in (("--oem", args.oem), ("--aem", args.aem)):
+    for option, path in (("--oem", args.oem), ("--aem", args.aem), ("--actuators", args.actuators)):
         if path is not None:
             if os.path.isdir(path):
                 raise CommandError(f"{option} {path}: is a directory, not a file")

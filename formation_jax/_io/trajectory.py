@@ -37,7 +37,8 @@ class Trajectory(eqx.Module):
     ``delta_v_m_s`` (T, n) each follower's mass and cumulative delta-v (firings and manoeuvres) [kg, m/s],
     ``wheel_speed_rad_s`` (T, n, W) its wheels' speeds; per control tick ``commanded_force_N`` (ticks, n, 3) the
     controller's force (LVLH) and ``thrust_on_time_s`` (ticks, n, J) what each thruster fired in the tick's window
-    (clipped to the period, the propellant and the end of the run).
+    (clipped to the period, the propellant and the end of the run); ``tick_t_s`` (ticks,) the ticks' times, and there
+    ``tick_mass_kg`` (ticks, n) and ``tick_wheel_speed_rad_s`` (ticks, n, W).
     """
 
     t: Float[Array, " T"]
@@ -63,6 +64,36 @@ class Trajectory(eqx.Module):
     wheel_speed_rad_s: Float[Array, "T n W"] | None = None
     commanded_force_N: Float[Array, "ticks n 3"] | None = None
     thrust_on_time_s: Float[Array, "ticks n J"] | None = None
+    tick_t_s: Float[Array, " ticks"] | None = None
+    tick_mass_kg: Float[Array, "ticks n"] | None = None
+    tick_wheel_speed_rad_s: Float[Array, "ticks n W"] | None = None
+
+    def to_actuators_csv(self, path: str | os.PathLike) -> None:
+        """Write the flight software's ticks as a CSV (``simulate --actuators``): one row per follower per tick, with
+        the header ``follower,tick,t_s,Fx_N,Fy_N,Fz_N,on_time_s_0,...,mass_kg,wheel_speed_rad_s_0,...``: the
+        controller's force (LVLH) at the tick, each thruster's fired on-time in the tick's window, the mass and the
+        wheel speeds at the tick (``%.17g``).
+
+        Raises:
+            ValueError: the trajectory has no control ticks (no ``[control] period_s``).
+        """
+        if self.tick_t_s is None or np.shape(self.tick_t_s)[0] == 0:
+            raise ValueError("no control ticks to write: the scenario has no [control] period_s")
+        t = np.asarray(self.tick_t_s)
+        F, on = np.asarray(self.commanded_force_N), np.asarray(self.thrust_on_time_s)
+        m, wh = np.asarray(self.tick_mass_kg), np.asarray(self.tick_wheel_speed_rad_s)
+        K, n = m.shape
+        J, W = on.shape[-1], wh.shape[-1]
+        header = ",".join(["follower", "tick", "t_s", "Fx_N", "Fy_N", "Fz_N", *(f"on_time_s_{j}" for j in range(J)),
+                           "mass_kg", *(f"wheel_speed_rad_s_{w}" for w in range(W))])
+        cols = [np.repeat(np.arange(n), K)[:, None], np.tile(np.arange(K), n)[:, None], np.tile(t, n)[:, None],
+                np.swapaxes(F, 0, 1).reshape(n * K, 3), np.swapaxes(on, 0, 1).reshape(n * K, J),
+                m.T.reshape(n * K, 1), np.swapaxes(wh, 0, 1).reshape(n * K, W)]
+        rows = np.concatenate(cols, axis=1)
+        with atomic_open(path, "w") as fh:
+            fh.write(header + "\n")
+            for r in rows:
+                fh.write(f"{int(r[0])},{int(r[1])}," + ",".join(f"{x:.17g}" for x in r[2:]) + "\n")
 
     def closest_approach_lines(self) -> list[str]:
         """The closest approaches as lines of text, one per follower (what the command prints)."""

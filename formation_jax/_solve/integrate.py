@@ -81,13 +81,18 @@ class FlightOutputs(eqx.Module):
     """What the flight software adds to a solve (``shared/spec/conventions.md``, "Flight software"): at the output
     times ``mass_kg``, ``delta_v_m_s`` (T, n) and ``wheel_speed_rad_s`` (T, n, W); at the ticks
     ``commanded_force_N`` (ticks, n, 3, LVLH: the controller's force) and ``thrust_on_time_s`` (ticks, n, J: what
-    each thruster fired in the tick's window, clipped to the period, the propellant and the end of the run)."""
+    each thruster fired in the tick's window, clipped to the period, the propellant and the end of the run); the
+    ticks' times ``tick_t_s`` (ticks,), and there the mass ``tick_mass_kg`` (ticks, n) and the wheel speeds
+    ``tick_wheel_speed_rad_s`` (ticks, n, W), what the controller saw."""
 
     mass_kg: Any
     delta_v_m_s: Any
     wheel_speed_rad_s: Any
     commanded_force_N: Any
     thrust_on_time_s: Any
+    tick_t_s: Any
+    tick_mass_kg: Any
+    tick_wheel_speed_rad_s: Any
 
 
 def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, solver, adjoint, progress_meter,
@@ -134,7 +139,8 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
         tk = P * jnp.arange(fsw.num_ticks, dtype=dtype)
         subs += [diffrax.SubSaveAt(ts=jnp.minimum(tk + 0.5 * P, T), fn=lambda t, s, a: s[1].commanded),
                  diffrax.SubSaveAt(ts=jnp.minimum(tk + L + 0.5 * P, T),
-                                   fn=lambda t, s, a: (s[1].pulse_end, s[1].window))]
+                                   fn=lambda t, s, a: (s[1].pulse_end, s[1].window)),
+                 diffrax.SubSaveAt(ts=jnp.minimum(tk, T), fn=lambda t, s, a: (s[1].spent, s[1].wheel_speed))]
     sol = solve_ode(loop.field(vector_field), state0, args, t1=t1,
                     saveat=diffrax.SaveAt(subs=subs, solver_state=separation is not None), rtol=sc.simulation.rtol,
                     atol=sc.simulation.atol, max_steps=max_steps, solver=solver, adjoint=adjoint,
@@ -149,11 +155,15 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
         pulse_end, window = sol.ys[2]
         fired = jnp.clip(jnp.minimum(pulse_end, T) - window[:, None, None], 0.0, None)
         on_time = jnp.where((tk + L < T)[:, None, None], fired, 0.0)
+        tick_spent, tick_wheels = sol.ys[3]
     else:
         commanded = jnp.zeros((0, n, 3), dtype)
         on_time = jnp.zeros((0, n, J), dtype)
+        tk, tick_spent = jnp.zeros((0,), dtype), jnp.zeros((0, n), dtype)
+        tick_wheels = jnp.zeros((0, n, fsw.hardware.wheels), dtype)
     out = FlightOutputs(mass_kg=m_f - m.spent, delta_v_m_s=m.delta_v, wheel_speed_rad_s=m.wheel_speed,
-                        commanded_force_N=commanded, thrust_on_time_s=on_time)
+                        commanded_force_N=commanded, thrust_on_time_s=on_time, tick_t_s=tk,
+                        tick_mass_kg=m_f - tick_spent, tick_wheel_speed_rad_s=tick_wheels)
     return eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[0], (ys, out)))
 
 

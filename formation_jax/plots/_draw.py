@@ -42,7 +42,7 @@ def _tight(fig) -> None:
 
 MARGINS = {"translation": (1.1, 0.15, 0.58, 0.68, 0.25, 0.14), "rotation": (1.1, 0.15, 0.58, 0.68, 0.2, 0.1),
            "roe": (0.95, 0.15, 0.58, 0.68, 0.3, 0.2), "envelopes": (0.85, 0.15, 0.58, 0.55, 0.2, 0.1),
-           "scatter": (0.75, 0.15, 0.58, 0.52, 0.25, 0.2)}
+           "scatter": (0.75, 0.15, 0.58, 0.52, 0.25, 0.2), "flight": (1.0, 0.9, 0.58, 0.68, 0.2, 0.15)}
 """Each figure's usual layout: left, right, bottom and top margins [in], then matplotlib's ``wspace`` and ``hspace``
 (fractions of a panel). ``tight_layout`` gives about these for the seed scenario and the tests' figures, with
 room added. :func:`render` draws a figure so, checks it (:func:`_fits`) and lays it out with ``tight_layout`` only
@@ -124,6 +124,8 @@ def _new_figure(kind: str, followers: int = 1, dpi: float | None = None):
                             dpi=dpi)[0]
     if kind == "scatter":
         return plt.subplots(1, 3, figsize=(14, 4.6), dpi=dpi)[0]
+    if kind == "flight":
+        return plt.subplots(3, 1, figsize=(11, 9.0), sharex=True, dpi=dpi)[0]
     raise ValueError(f"unknown figure kind {kind!r}")
 
 
@@ -131,7 +133,8 @@ def followers_of(kind: str, kwargs: dict) -> int:
     """The number of followers a figure's arrays hold (what its empty figure depends on: :func:`_new_figure`)."""
     if kind == "scatter":
         return int(np.shape(kwargs["p_nominal"])[0])
-    return int(np.shape(kwargs[{"translation": "p", "rotation": "q", "roe": "d", "envelopes": "p50"}[kind]])[1])
+    return int(np.shape(kwargs[{"translation": "p", "rotation": "q", "roe": "d", "envelopes": "p50",
+                                "flight": "mass"}[kind]])[1])
 
 
 def prepare(kind: str, followers: int):
@@ -327,8 +330,54 @@ def scatter(dp, p_nominal, t_final, title=None, fig=None, tight=True):
     return fig
 
 
+def flight(t_tick, window, on_time, t, mass, delta_v, wheel_speed, title=None, fig=None, tight=True):
+    """The flight software's work: each thruster's firings (a bar from its window's start for its on-time; rows
+    follower by follower), the propellant spent and the delta-v per follower, the wheel speeds."""
+    _, tlabel = time_axis(t)
+    k = {"time [h]": 1.0 / 3600.0, "time [min]": 1.0 / 60.0}.get(tlabel, 1.0)  # seconds to the axis' unit
+    fig = _new_figure("flight", mass.shape[1]) if fig is None else fig
+    ax_fire, ax_prop, ax_wheel = fig.axes
+    K, n, J = on_time.shape
+    labels = []
+    for i in range(n):
+        for j in range(J):
+            row = i * J + j
+            fired = on_time[:, i, j] > 0
+            ax_fire.broken_barh(list(zip(window[fired] * k, on_time[fired, i, j] * k, strict=True)), (row - 0.4, 0.8),
+                                color=f"C{i % 10}")
+            labels.append(f"f{i} t{j}")
+    if J and n:
+        ax_fire.set_yticks(range(n * J), labels, fontsize="x-small")
+    ax_fire.set_ylabel("thruster firings")
+    ax_fire.set_title("Firing timeline (bars: on-time in each control window)")
+    tt = np.asarray(t) * k
+    for i in range(n):
+        ax_prop.plot(tt, (mass[0, i] - mass[:, i]) * 1e3, color=f"C{i % 10}", label=f"follower {i}: propellant")
+    ax_prop.set_ylabel("propellant spent [g]")
+    ax_dv = ax_prop.twinx()
+    for i in range(n):
+        ax_dv.plot(tt, delta_v[:, i], color=f"C{i % 10}", ls="--", label=f"follower {i}: delta-v")
+    ax_dv.set_ylabel("delta-v [m/s] (dashed)")
+    ax_prop.legend(fontsize="small", loc="upper left")
+    ax_prop.grid(True, alpha=0.3)
+    W = wheel_speed.shape[-1]
+    for i in range(n):
+        for w in range(W):
+            ax_wheel.plot(tt, wheel_speed[:, i, w], color=f"C{(i * W + w) % 10}", label=f"follower {i} wheel {w}")
+    if W:
+        ax_wheel.legend(fontsize="small", ncols=max(1, min(4, n * W)), loc="upper left")
+    else:
+        ax_wheel.text(0.5, 0.5, "no reaction wheels", transform=ax_wheel.transAxes, ha="center", va="center")
+    ax_wheel.set_ylabel("wheel speed [rad/s]")
+    ax_wheel.grid(True, alpha=0.3)
+    ax_wheel.set_xlabel(tlabel)
+    fig.suptitle(title or "Flight software: firings, propellant and delta-v, wheel speeds")
+    _lay_out(fig, "flight", tight)
+    return fig
+
+
 BUILDERS = {"translation": translation, "rotation": rotation, "roe": roe, "envelopes": envelopes,
-            "scatter": scatter}
+            "scatter": scatter, "flight": flight}
 
 
 def _pixels(fig):

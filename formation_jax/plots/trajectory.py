@@ -14,6 +14,7 @@ from . import _draw
 
 FIG_TRANSLATION = "relative_position_velocity.png"
 FIG_ROTATION = "relative_attitude_angular_velocity.png"
+FIG_FLIGHT = "flight_software.png"
 
 
 # roll-pitch-yaw as one jitted program (op by op, every operation would be compiled on its own)
@@ -64,6 +65,17 @@ def trajectory_figures(traj, directory: str | os.PathLike = ".", title: str | No
     d = os.fspath(directory)
     return [(*translation_figure(traj, title, target_position), os.path.join(d, FIG_TRANSLATION)),
             (*rotation_figure(traj, title, target_attitude), os.path.join(d, FIG_ROTATION))]
+
+
+def flight_figure(traj, latency_s: float = 0.0, title: str | None = None) -> tuple[str, dict]:
+    """The flight software's figure (firing timeline, propellant and delta-v, wheel speeds) as a figure kind and its
+    arrays (:func:`formation_jax.plots._draw.flight`); the trajectory needs control ticks, ``latency_s`` the
+    scenario's ``[control] latency_s`` (a window starts that long after its tick)."""
+    t_tick = np.asarray(traj.tick_t_s)
+    return "flight", {"t_tick": t_tick, "window": t_tick + latency_s, "on_time": np.asarray(traj.thrust_on_time_s),
+                      "t": np.asarray(traj.t), "mass": np.asarray(traj.mass_kg),
+                      "delta_v": np.asarray(traj.delta_v_m_s), "wheel_speed": np.asarray(traj.wheel_speed_rad_s),
+                      "title": title}
 
 
 def write_png(path: str | os.PathLike, png: bytes) -> None:
