@@ -21,6 +21,7 @@ nav:
   - Commands: commands.md
   - Monte Carlo: monte-carlo.md
   - Tuning and control: tuning.md
+  - Flight software: flight-software.md
   - Gradients and adjoints: gradients.md
   - Validation: validation.md
   - The seeds' corrections: seeds.md
