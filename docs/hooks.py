@@ -162,6 +162,16 @@ DESCRIPTIONS = {
     "montecarlo.dispersion.inertia_fraction": "relative: J' = S J S, S = expm(sigma/2 (N + N^T)/2), symmetric "
                                               "positive definite",
     "montecarlo.dispersion.leader_drag_area_fraction": "relative: A_l' = A_l max(1 + sigma N, 0), once per sample",
+    "montecarlo.dispersion.thrust_fraction": "relative, per thruster: F_max' = F_max max(1 + sigma N, 1e-3); needs "
+                                             "`[[followers.thrusters]]` when > 0",
+    "montecarlo.dispersion.thrust_direction_rad": "per thruster: d' = R(phi) d, phi = sigma (I - d d^T) N, a tilt of "
+                                                  "1-sigma sigma about each axis perpendicular to d; needs "
+                                                  "`[[followers.thrusters]]` when > 0",
+    "montecarlo.dispersion.maneuver_fraction": "relative, per manoeuvre: dv' = max(1 + sigma N, 0) dv; needs "
+                                               "`[[followers.maneuvers]]` when > 0",
+    "montecarlo.dispersion.maneuver_pointing_rad": "per manoeuvre: dv tilted as a thruster's direction, "
+                                                   "phi = sigma (I - u u^T) N, u = dv / |dv|, in the manoeuvre's "
+                                                   "frame; needs `[[followers.maneuvers]]` when > 0",
 }
 
 CHOICES = {

@@ -171,6 +171,30 @@ class Dispersion(eqx.Module):
     mass_fraction: Float[Array, ""]
     inertia_fraction: Float[Array, ""]
     leader_drag_area_fraction: Float[Array, ""]
+    thrust_fraction: Float[Array, ""]
+    thrust_direction_rad: Float[Array, ""]
+    maneuver_fraction: Float[Array, ""]
+    maneuver_pointing_rad: Float[Array, ""]
+
+
+FLIGHT_DISPERSIONS = {  # a Dispersion field -> what it needs of Scenario.flight.hardware, to disperse anything
+    "thrust_fraction": "thrusters",
+    "thrust_direction_rad": "thrusters",
+    "maneuver_fraction": "maneuvers",
+    "maneuver_pointing_rad": "maneuvers",
+}
+
+
+def unused_dispersion(flight, dispersion: Dispersion) -> tuple[str, str] | None:
+    """``(key, why)`` for a flight-hardware dispersion (:data:`FLIGHT_DISPERSIONS`) above zero where none of the
+    followers has that hardware (``flight``: ``Scenario.flight``, or None), else None: the scenario loader's error
+    and :func:`formation_jax.monte_carlo`'s."""
+    for key, what in FLIGHT_DISPERSIONS.items():
+        if np.any(np.asarray(getattr(dispersion, key)) > 0.0) and (flight is None or
+                                                                  getattr(flight.hardware, what) == 0):
+            return (f"montecarlo.dispersion.{key}",
+                    f"disperses the followers' {what}, but none has [[followers.{what}]]")
+    return None
 
 
 class MonteCarlo(eqx.Module):
@@ -318,6 +342,10 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "mass_fraction": ("number", 0.0),
         "inertia_fraction": ("number", 0.0),
         "leader_drag_area_fraction": ("number", 0.0),
+        "thrust_fraction": ("number", 0.0),
+        "thrust_direction_rad": ("number", 0.0),
+        "maneuver_fraction": ("number", 0.0),
+        "maneuver_pointing_rad": ("number", 0.0),
     },
     "simulation": {
         "duration_s": ("number", 7500.0),
@@ -686,7 +714,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     if tuning is not None and control is None:
         raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with control.kind = "pd" or '
                                  '"passivity" (the default kind is "none")')
-    montecarlo = _read_montecarlo(ctx, data["montecarlo"]) if "montecarlo" in data else None
+    montecarlo = _read_montecarlo(ctx, data["montecarlo"], flight) if "montecarlo" in data else None
     return Scenario(orbit, leader, followers, perturbations, simulation, control=control, tuning=tuning,
                     montecarlo=montecarlo, flight=flight)
 
@@ -701,12 +729,14 @@ def _read_flight(ctx: _Ctx, data: dict, followers_tables: list, followers: Follo
     return read_flight(ctx, c, set(raw or ()), followers_tables, followers, duration_s, has_controller)
 
 
-def _read_montecarlo(ctx: _Ctx, table) -> MonteCarlo:
-    """Build :class:`MonteCarlo` from the ``[montecarlo]`` table.
+def _read_montecarlo(ctx: _Ctx, table, flight=None) -> MonteCarlo:
+    """Build :class:`MonteCarlo` from the ``[montecarlo]`` table (``flight``: the scenario's flight software, or
+    None).
 
     Raises:
         ScenarioError: an unknown key, a wrong type, ``samples < 1``, a seed outside ``[0, 2**63)``, a negative
-            sigma or keep-out radius; the message names the file and the key.
+            sigma or keep-out radius, a thruster or manoeuvre dispersion above zero where no follower has one; the
+            message names the file and the key.
     """
     m = _read_table(ctx, "montecarlo", table, "montecarlo")
     if m["samples"] < 1:
@@ -722,6 +752,9 @@ def _read_montecarlo(ctx: _Ctx, table) -> MonteCarlo:
             name = f"montecarlo.dispersion.{key}" + (f"[{i}]" if isinstance(value, list) else "")
             _positive(ctx, name, x, strict=False)
     dispersion = Dispersion(**{k: _f64(v) for k, v in dt.items()})
+    unused = unused_dispersion(flight, dispersion)
+    if unused is not None:
+        raise ctx.fail(*unused)
     return MonteCarlo(dispersion=dispersion, keep_out_radius_m=None if keep_out is None else _f64(keep_out),
                       samples=m["samples"], seed=m["seed"])
 

@@ -1,8 +1,9 @@
 r"""Batch Monte Carlo of dispersed formations: :func:`monte_carlo` and its :class:`MonteCarloResult`.
 
-Every sample is an ordinary scenario (the nominal one with its followers' initial state, mass, inertia and the
-drag coefficient drawn as in :mod:`formation_jax._campaigns.dispersion`), integrated with the package's vector field
-from 0 to the scenario's duration at its tolerances; with a ``[control]`` section the controller closes the loop, as in
+Every sample is an ordinary scenario (the nominal one with its followers' initial state, mass, inertia, the
+drag coefficient and, with flight software, the thrusters and manoeuvres drawn as in
+:mod:`formation_jax._campaigns.dispersion`), integrated with the package's vector field from 0 to the scenario's
+duration at its tolerances; with a ``[control]`` section the controller closes the loop, as in
 :func:`formation_jax.simulate`. Samples run in chunks of equal size (one compilation, bounded memory), each chunk
 sharded over every device with ``jax.shard_map`` on a 1-D mesh (axis ``"samples"``): each device draws and
 solves its own slice of sample indices, so the same code runs on one CPU, several GPUs, or several hosts after
@@ -54,6 +55,13 @@ sample count; the host holds the campaign's per-sample arrays, :func:`host_bytes
 8 (37 n + T n) + 28 for n followers and T output times (T n for the position errors kept for the percentiles),
 2.6 kB for 2 followers and 126 outputs, so 2.6 GB for 1e6 samples; a checkpoint holds the same on disk.
 
+With flight software (``Scenario.flight``: sampled control, thrusters, wheels, manoeuvres, propellant; independent
+stepping only, :func:`shared_stepping_refusal`), each sample also has its thrusters' maximum thrusts and directions
+and its manoeuvres' $\Delta v$ as drawn (``max_thrust_N``, ``thruster_direction``, ``maneuver_dv_m_s``:
+:mod:`formation_jax._campaigns.dispersion`), and the propellant it spent and its delta-v over the run
+(``propellant_kg``, ``delta_v_m_s``); 8 (J n + 3 J n + 3 M n + 2 n) more bytes per sample for J thrusters and M
+manoeuvres. A scenario without flight software has none of these fields (None) nor their ``.npz`` keys.
+
 The minimum separation is the continuous-time closest approach, searched in every solver step's interpolant
 (:mod:`formation_jax._solve.closest_approach`); the Earth-surface check uses the saved output grid
 (``simulation.output_step_s``).
@@ -84,7 +92,7 @@ from .._models.relative.dynamics import FormationState, ModelParams, formation_v
 from .._models.relative.translation import follower_radius
 from .._orbit.kepler import orbit_radius
 from .._programs import cached_program, program_cache_directory
-from .._scenario import Scenario, _require_x64
+from .._scenario import Scenario, _require_x64, unused_dispersion
 from .._solve.simulate import simulate
 from .checkpoint import Checkpoint, fingerprint
 from .dispersion import DrawnInputs, MonteCarlo, draw_inputs, sample_key, with_inputs
@@ -117,6 +125,8 @@ _INPUT_NAMES = {  # MonteCarloResult field -> DrawnInputs field
     "inertia_kg_m2": "inertia_kg_m2",
     "leader_drag_area_m2": "leader_drag_area_m2",
 }
+_FLIGHT_INPUT_NAMES = ("max_thrust_N", "thruster_direction", "maneuver_dv_m_s")  # the same names in both
+_FLIGHT_OUTPUTS = ("propellant_kg", "delta_v_m_s")
 _STATS = ("mean", "std", "p5", "p50", "p95")
 
 
@@ -153,6 +163,12 @@ class MonteCarloResult(eqx.Module):
     deviation and 5/50/95 percentiles over the solved samples of the position error $|p - p_{nominal}|$ [m]:
     ``position_error_mean_m`` ... ``position_error_p95_m`` (T, n). ``seed``; ``keep_out_radius_m`` (NaN: none);
     ``stepping``; ``group`` (samples per shared step sequence; 0 for independent stepping).
+
+    With flight software only (None without): the drawn hardware ``max_thrust_N`` (S, n, J), ``thruster_direction``
+    (S, n, J, 3, body), ``maneuver_dv_m_s`` (S, n, M, 3, each in its manoeuvre's frame), padded as
+    ``Scenario.flight.hardware``; and the outputs ``propellant_kg`` (S, n), the mass spent over the run (the mass at
+    t = 0 less the mass at the last output time), and ``delta_v_m_s`` (S, n), the cumulative delta-v at the last
+    output time (``Trajectory.delta_v_m_s``), NaN for a sample with a non-zero status.
     """
 
     t: np.ndarray
@@ -181,6 +197,11 @@ class MonteCarloResult(eqx.Module):
     keep_out_radius_m: float = eqx.field(static=True, default=math.nan)
     stepping: str = eqx.field(static=True, default="independent")
     group: int = eqx.field(static=True, default=0)
+    max_thrust_N: np.ndarray | None = None
+    thruster_direction: np.ndarray | None = None
+    maneuver_dv_m_s: np.ndarray | None = None
+    propellant_kg: np.ndarray | None = None
+    delta_v_m_s: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -208,17 +229,20 @@ class MonteCarloResult(eqx.Module):
 
     def inputs(self, k: int) -> DrawnInputs:
         """The drawn inputs of sample ``k`` (JAX arrays)."""
-        return DrawnInputs(**{name: jnp.asarray(getattr(self, field)[k]) for field, name in _INPUT_NAMES.items()})
+        names = {**_INPUT_NAMES, **{f: f for f in _FLIGHT_INPUT_NAMES if getattr(self, f) is not None}}
+        return DrawnInputs(**{name: jnp.asarray(getattr(self, field)[k]) for field, name in names.items()})
 
     def member_scenario(self, scenario: Scenario, k: int) -> Scenario:
         """Sample ``k`` as an ordinary scenario (``scenario`` is the nominal one): ``simulate`` it to re-run it."""
         return with_inputs(scenario, self.inputs(k))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Every field as a numpy array: the keys of the ``.npz`` file."""
+        """Every field as a numpy array: the keys of the ``.npz`` file (a field that is None, none)."""
         out = {}
         for name in self.__dataclass_fields__:
             value = getattr(self, name)
+            if value is None:
+                continue
             out[name] = np.asarray(value) if not isinstance(value, str) else np.asarray(value, dtype="U")
         return out
 
@@ -241,7 +265,8 @@ class MonteCarloResult(eqx.Module):
         return cls(**kw)
 
     def summary(self) -> str:
-        """A plain-text table: samples, failures, keep-out violations, final position error and separation."""
+        """A plain-text table: samples, failures, keep-out violations, final position error and separation (and
+        with flight software the propellant spent and the delta-v)."""
         S, n = self.samples, self.num_followers
         ok = self.status == 0
         how = self.stepping + (f" in groups of {self.group}" if self.stepping == "shared" else "")
@@ -253,13 +278,16 @@ class MonteCarloResult(eqx.Module):
         if self.keep_out_violations is not None:
             lines.append(f"keep-out violations (min separation < {self.keep_out_radius_m:g} m): "
                          f"{self.keep_out_violations} of {int(np.sum(ok))} solved")
-        err = self.final_position_error_m()[ok]
-        sep = self.min_separation_m[ok]
+        rows = [("final position error [m]", self.final_position_error_m()[ok]),
+                ("min separation [m]", self.min_separation_m[ok])]
+        if self.propellant_kg is not None:
+            rows += [("propellant [kg]", self.propellant_kg[ok]), ("delta-v [m/s]", self.delta_v_m_s[ok])]
         head = (f"{'follower':>8} {'quantity':<26} {'mean':>11} {'std':>11} {'p5':>11} {'p50':>11} {'p95':>11} "
                 f"{'max':>11}")
         lines += ["", head, "-" * len(head)]
         for j in range(n):
-            for label, x in (("final position error [m]", err[:, j]), ("min separation [m]", sep[:, j])):
+            for label, xs in rows:
+                x = xs[:, j]
                 if x.size == 0:
                     vals = [math.nan] * 6
                 else:
@@ -285,13 +313,19 @@ class _Solved(eqx.Module):
     min_separation: jax.Array  # (S, n): closest approach to the leader, continuous time
     result: jax.Array  # (S,)
     num_steps: jax.Array  # (S,)
+    propellant: jax.Array | None = None  # (S, n), with flight software: the mass spent
+    delta_v: jax.Array | None = None  # (S, n), with flight software: the cumulative delta-v at the end
 
 
 def _solve_independent(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) -> _Solved:
     def one(inp):
         tr = simulate(with_inputs(scenario, inp), solver=solver, max_steps=max_steps, throw=False)
+        flight = {}
+        if scenario.flight is not None:
+            flight = dict(propellant=tr.mass_kg[0] - tr.mass_kg[-1], delta_v=tr.delta_v_m_s[-1])
         return _Solved(p=tr.p, v=tr.v, q=tr.q, w=tr.w, r_l=jnp.linalg.norm(tr.r_l, axis=-1),
-                       min_separation=tr.min_separation_m, result=tr.result, num_steps=tr.stats["num_steps"])
+                       min_separation=tr.min_separation_m, result=tr.result, num_steps=tr.stats["num_steps"],
+                       **flight)
 
     return jax.vmap(one)(inputs)
 
@@ -400,6 +434,8 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
         return jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
 
     finite = all_finite(s.p) & all_finite(s.v) & all_finite(s.q) & all_finite(s.w)
+    if s.propellant is not None:
+        finite = finite & all_finite(s.propellant) & all_finite(s.delta_v)
     r_f = follower_radius(s.r_l[..., None], s.p)  # (S, T, n)
     below = jnp.any(r_f < R_EARTH, axis=(1, 2))
     result = s.result.astype(jnp.int32)
@@ -421,6 +457,9 @@ def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_
         status=status,
         num_steps=s.num_steps.astype(jnp.int64),
     )
+    if inputs.max_thrust_N is not None:
+        out.update({name: getattr(inputs, name) for name in _FLIGHT_INPUT_NAMES})
+        out.update(propellant_kg=mark(s.propellant), delta_v_m_s=mark(s.delta_v))
     return out
 
 
@@ -515,6 +554,9 @@ def shared_stepping_refusal(scenario: Scenario) -> str | None:
     if scenario.perturbations.perturbs_leader:
         return ('stepping="shared" integrates one leader for a whole group of samples; with perturbations.leader '
                 "each sample's leader has its own drag (use stepping=\"independent\")")
+    if scenario.flight is not None:
+        return ('stepping="shared" does not yet run flight software ([control] period_s, thrusters, wheels, '
+                'manoeuvres, propellant); use stepping="independent"')
     return None
 
 
@@ -555,14 +597,15 @@ def _chunk_layout(samples: int, chunk: int | None, stepping: str, group: int | N
 
 
 _PER_SAMPLE = (*_INPUT_NAMES, "final_position_m", "final_velocity_m_s", "final_attitude",
-               "final_angular_velocity_rad_s", "min_separation_m", "status", "num_steps")
+               "final_angular_velocity_rad_s", "min_separation_m", "status", "num_steps", *_FLIGHT_INPUT_NAMES,
+               *_FLIGHT_OUTPUTS)  # the last five with flight software only
 
 
 def host_bytes_per_sample(result: MonteCarloResult) -> int:
     """Host memory that one sample of ``result`` costs while :func:`monte_carlo` runs: its per-sample fields plus
     the position errors over time kept for the percentiles (8 bytes x outputs x followers)."""
     per = sum(np.asarray(getattr(result, f)).dtype.itemsize * int(np.prod(np.shape(getattr(result, f))[1:]))
-              for f in _PER_SAMPLE)
+              for f in _PER_SAMPLE if getattr(result, f) is not None)
     return per + 8 * int(np.prod(result.nominal_position_m.shape[:2]))
 
 
@@ -614,7 +657,9 @@ def monte_carlo(scenario: Scenario, *, samples: int | None = None, seed: int | N
 
     Raises:
         ValueError: no ``[montecarlo]`` section, ``samples < 1``, ``chunk < 1``, a bad seed, ``stepping`` or
-            ``group``; ``checkpoint`` with several processes; a mismatching checkpoint (``CheckpointMismatch``).
+            ``group``; ``checkpoint`` with several processes; a mismatching checkpoint (``CheckpointMismatch``);
+            a thruster or manoeuvre dispersion above zero where no follower has that hardware (naming the key);
+            ``stepping="shared"`` for a scenario with flight software.
         equinox.EquinoxRuntimeError: the nominal scenario itself cannot be integrated.
 
     Example:
@@ -655,6 +700,9 @@ def _monte_carlo(scenario: Scenario, *, samples, seed, chunk, progress, stepping
         raise ValueError(f"samples must be >= 1, got {samples}")
     if not 0 <= seed < 2**63:
         raise ValueError(f"seed must be an integer in [0, 2**63), got {seed}")
+    unused = unused_dispersion(scenario.flight, mc.dispersion)
+    if unused is not None:
+        raise ValueError(": ".join(unused))
     asked = stepping
     stepping = resolve_stepping(scenario, stepping)
     if group is not None and stepping != "shared":
