@@ -4,6 +4,7 @@ rocket equation and the propellant, the empty tank, the wheels' angular momentum
 through the thrusters against central differences, and the scenario errors."""
 
 import copy
+import dataclasses
 
 import equinox as eqx
 import jax
@@ -352,3 +353,16 @@ def test_the_command_writes_the_ticks_and_refuses_them_without_a_period(tmp_path
     scen.write_text(CW_TOML.replace("period_s = 10.0", ""))
     assert main(["simulate", str(scen), "--actuators", str(tmp_path / "b.csv"), "--no-plots"]) == 2
     assert "--actuators" in capsys.readouterr().err and not (tmp_path / "b.csv").exists()
+
+
+def test_the_eci_form_flies_the_same_loop(thrusters):
+    """Seed 002's ECI form (model "relative-eci") with the same thrusters, tank and burn: the same trajectory, mass
+    and firings as the relative model, to the integration tolerance."""
+    rel = fj.simulate(thrusters)
+    eci = fj.simulate(eqx.tree_at(lambda s: s.simulation, thrusters,
+                                  dataclasses.replace(thrusters.simulation, model="relative-eci")))
+    assert np.max(np.abs(np.asarray(rel.p - eci.p))) <= 1e-6
+    assert np.max(np.abs(np.asarray(rel.v - eci.v))) <= 1e-8
+    np.testing.assert_allclose(np.asarray(eci.mass_kg), np.asarray(rel.mass_kg), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(eci.thrust_on_time_s), np.asarray(rel.thrust_on_time_s), rtol=0,
+                               atol=1e-6)

@@ -94,6 +94,12 @@ class FlightOutputs(eqx.Module):
     tick_mass_kg: Any
     tick_wheel_speed_rad_s: Any
 
+    def trajectory_fields(self) -> dict:
+        """These outputs as :class:`formation_jax.Trajectory`'s keyword arguments (the same names)."""
+        return {k: getattr(self, k) for k in ("mass_kg", "delta_v_m_s", "wheel_speed_rad_s", "commanded_force_N",
+                                              "thrust_on_time_s", "tick_t_s", "tick_mass_kg",
+                                              "tick_wheel_speed_rad_s")}
+
 
 def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, solver, adjoint, progress_meter,
                       max_steps, throw, dt0, flatten, separation, separation_linear):

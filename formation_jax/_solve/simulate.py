@@ -46,9 +46,7 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
     flight = {}
     if sc.flight is not None:
         ys, out = ys
-        flight = {k: getattr(out, k) for k in ("mass_kg", "delta_v_m_s", "wheel_speed_rad_s", "commanded_force_N",
-                                               "thrust_on_time_s", "tick_t_s", "tick_mass_kg",
-                                               "tick_wheel_speed_rad_s")}
+        flight = out.trajectory_fields()
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l), w_l=w_l,

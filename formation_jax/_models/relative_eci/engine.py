@@ -217,13 +217,35 @@ def solve_relative_eci(sc: Scenario, prm: ModelParams, inputs, **integrate_kwarg
     ep = ECIParams(model=prm, raan=sc.orbit.raan_rad)
     sol = integrate(sc, relative_eci_vector_field, relative_eci_initial_state(sc, ep), (ep, inputs),
                     t1=sc.simulation.duration_s, ts=output_times(sc), flatten=prm.leader,
-                    separation=_relative_motion, **integrate_kwargs)
+                    separation=_relative_motion, flight=ECI_HOOKS, **integrate_kwargs)
+    flight = {}
+    if sc.flight is not None:  # (states, FlightOutputs)
+        eci, out = sol.ys
+        sol = eqx.tree_at(lambda s: s.ys, sol, eci)
+        flight = out.trajectory_fields()
     ys = jax.vmap(lambda y: relative_state(y, ep))(sol.ys)
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(sol.ys.q_l),
         w_l=w_l, r_l=r_l, v_l=v_l, omega_l=omega_l, q_norm=jnp.linalg.norm(sol.ys.q, axis=-1), stats=sol.stats,
-        result=result_code(sol), **trajectory_fields(sol, sc.followers.count))
+        result=result_code(sol), **trajectory_fields(sol, sc.followers.count), **flight)
+
+
+def _view(y: ECIState, ep: ECIParams):
+    """What the vector field gives its ``inputs`` (the flight software's view, :class:`formation_jax._flight.loop.
+    Loop`): the relative state, the leader kinematics, the relative model's parameters."""
+    return relative_state(y, ep), leader_kinematics(y, ep.model), ep.model
+
+
+def _kick(y: ECIState, dv_lvlh, ep: ECIParams):
+    """An impulse: $\dot p^i$ changed by $R_l^i\,\Delta v$ (the relative velocity seen in LVLH changes by
+    $\Delta v$, LVLH's own motion does not)."""
+    R = _R_l_i(y, ep.model, ep.raan, leader_kinematics(y, ep.model))
+    return eqx.tree_at(lambda y: y.p_i_dot, y, y.p_i_dot + dv_lvlh @ R.T)
+
+
+ECI_HOOKS = (_view, _kick, lambda ep: ep.model)
+"""The ECI form's hooks of the flight-software loop (:func:`formation_jax._solve.integrate.integrate`)."""
 
 
 def _relative_motion(y: ECIState):
