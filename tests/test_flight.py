@@ -366,3 +366,15 @@ def test_the_eci_form_flies_the_same_loop(thrusters):
     np.testing.assert_allclose(np.asarray(eci.mass_kg), np.asarray(rel.mass_kg), rtol=1e-9)
     np.testing.assert_allclose(np.asarray(eci.thrust_on_time_s), np.asarray(rel.thrust_on_time_s), rtol=0,
                                atol=1e-6)
+
+
+def test_the_flight_software_commands_the_nominal_thrusters_and_the_actual_ones_fire(thrusters):
+    """A thrust error unknown to the software (what Monte Carlo's thrust_fraction draws): the first tick's on-times
+    are the nominal run's, the mass flow and the motion are those of the weaker thrusters."""
+    nominal = fj.simulate(thrusters)
+    hw = thrusters.flight.hardware
+    weak = fj.simulate(eqx.tree_at(lambda s: s.flight.hardware.max_thrust_N, thrusters, 0.8 * hw.max_thrust_N))
+    np.testing.assert_array_equal(np.asarray(weak.thrust_on_time_s[0]), np.asarray(nominal.thrust_on_time_s[0]))
+    spent = lambda tr: float(tr.tick_mass_kg[0, 0] - tr.tick_mass_kg[1, 0])  # noqa: E731
+    assert spent(weak) == pytest.approx(0.8 * spent(nominal), rel=1e-12)
+    assert np.max(np.abs(np.asarray(weak.p[-1] - nominal.p[-1]))) > 1e-3

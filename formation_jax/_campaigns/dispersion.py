@@ -34,9 +34,9 @@ software"), per follower and per thruster or manoeuvre (padding entries stay zer
   direction, $\phi = \sigma_{\angle} (I - u u^T) N$ with $u = \Delta v / |\Delta v|$
   (``maneuver_pointing_rad``), in the manoeuvre's own frame (LVLH or body).
 
-The flight software runs with the dispersed hardware (its allocation and modulators read the same
-``Scenario.flight.hardware``, :func:`with_inputs`); which thrusters take a commanded torque stays as the nominal
-geometry decided it. The manoeuvres' propellant follows the dispersed $|\Delta v|$ (the rocket equation).
+The flight software does not know the errors: its allocation and modulators read the nominal thrusters
+(``Hardware.fsw_max_thrust_N``, ``fsw_thruster_direction``, which :func:`with_inputs` leaves as they are), and the
+dispersed ones fire; which thrusters take a commanded torque stays as the nominal geometry decided it. The manoeuvres' propellant follows the dispersed $|\Delta v|$ (the rocket equation).
 Without flight software none of these is drawn, and :class:`DrawnInputs` has none of their fields; a sigma above
 zero where no follower has the hardware it disperses is an error naming the key, at load and at the start of
 :func:`formation_jax.monte_carlo` (:func:`formation_jax._scenario.unused_dispersion`).

@@ -33,7 +33,9 @@ class Hardware(eqx.Module):
     """The followers' actuators, manoeuvres and propellant, (n, ...) and padded (module docstring).
 
     Thrusters (n, J): ``thruster_position_m``, ``thruster_direction`` (n, J, 3, body), ``max_thrust_N``, ``isp_s``,
-    ``min_on_time_s``, ``thruster_present``. Wheels (n, W): ``wheel_axis`` (n, W, 3), ``wheel_inertia_kg_m2``,
+    ``min_on_time_s``, ``thruster_present``; ``fsw_max_thrust_N``, ``fsw_thruster_direction``: what the flight
+    software believes they are (the allocation and the modulators use these; the nominal values, which a Monte
+    Carlo campaign's thrust errors leave as they are while it disperses the thrusters themselves). Wheels (n, W): ``wheel_axis`` (n, W, 3), ``wheel_inertia_kg_m2``,
     ``wheel_max_torque_Nm``, ``wheel_max_speed_rad_s``, ``wheel_speed_rad_s`` (initial), ``wheel_present``.
     Manoeuvres (n, M): ``maneuver_t_s`` (sorted; $+\\infty$ padding), ``maneuver_dv_m_s`` (n, M, 3),
     ``maneuver_body`` (1: ``dv`` in the body frame, 0: LVLH), ``maneuver_isp_s``. ``propellant_kg`` (n,), part of
@@ -47,6 +49,8 @@ class Hardware(eqx.Module):
     isp_s: Float[Array, "n J"]
     min_on_time_s: Float[Array, "n J"]
     thruster_present: Float[Array, "n J"]
+    fsw_max_thrust_N: Float[Array, "n J"]
+    fsw_thruster_direction: Float[Array, "n J 3"]
     wheel_axis: Float[Array, "n W 3"]
     wheel_inertia_kg_m2: Float[Array, "n W"]
     wheel_max_torque_Nm: Float[Array, "n W"]
@@ -233,6 +237,7 @@ def read_flight(ctx, control_table: dict | None, given: set, followers_tables: l
         a["torque_weight"][i] = 1.0 if (torque_capable and not has_whl) else 0.0
         a["ideal_force"][i] = 0.0 if has_thr else 1.0
         a["ideal_torque"][i] = 0.0 if (has_whl or torque_capable) else 1.0
+    a["fsw_max_thrust_N"], a["fsw_thruster_direction"] = a["max_thrust_N"].copy(), a["thruster_direction"].copy()
     hardware = Hardware(**{k: _f64(v) for k, v in a.items()})
     return FlightSoftware(
         hardware=hardware, period_s=None if period is None else _f64(period), latency_s=_f64(latency),

@@ -218,8 +218,9 @@ class Loop(eqx.Module):
         F_fb = jax.vmap(quat_rotate_inverse)(_q_l_fb(ys), F_cmd)
         on, modulator = m.on, m.modulator
         if hw.thrusters:
-            f = jax.vmap(thruster_forces)(F_fb, tau_cmd, hw.thruster_position_m, hw.thruster_direction,
-                                          hw.max_thrust_N, hw.thruster_present, hw.torque_weight)
+            # allocated and modulated with what the software believes the thrusters are (fsw_*), fired as they are
+            f = jax.vmap(thruster_forces)(F_fb, tau_cmd, hw.thruster_position_m, hw.fsw_thruster_direction,
+                                          hw.fsw_max_thrust_N, hw.thruster_present, hw.torque_weight)
             on, modulator = self._modulate(f, m.modulator)
         wheel_u = m.wheel_u
         if hw.wheels:
@@ -235,7 +236,7 @@ class Loop(eqx.Module):
         """Thruster forces (n, J) to on-time requests by ``[control] modulator`` (:mod:`formation_jax.actuators`)."""
         fsw, hw = self.fsw, self.fsw.hardware
         present = hw.thruster_present > 0
-        F = jnp.where(present, hw.max_thrust_N, 1.0)
+        F = jnp.where(present, hw.fsw_max_thrust_N, 1.0)
         ideal = jnp.where(present, f / F * fsw.period_s, 0.0)
         if fsw.modulator == "none":
             return ideal, state
