@@ -36,7 +36,8 @@ software"), per follower and per thruster or manoeuvre (padding entries stay zer
 
 The flight software does not know the errors: its allocation and modulators read the nominal thrusters
 (``Hardware.fsw_max_thrust_N``, ``fsw_thruster_direction``, which :func:`with_inputs` leaves as they are), and the
-dispersed ones fire; which thrusters take a commanded torque stays as the nominal geometry decided it. The manoeuvres' propellant follows the dispersed $|\Delta v|$ (the rocket equation).
+dispersed ones fire; which thrusters take a commanded torque stays as the nominal geometry decided it. The
+manoeuvres' propellant follows the dispersed $|\Delta v|$ (the rocket equation).
 Without flight software none of these is drawn, and :class:`DrawnInputs` has none of their fields; a sigma above
 zero where no follower has the hardware it disperses is an error naming the key, at load and at the start of
 :func:`formation_jax.monte_carlo` (:func:`formation_jax._scenario.unused_dispersion`).

@@ -35,7 +35,8 @@ class Hardware(eqx.Module):
     Thrusters (n, J): ``thruster_position_m``, ``thruster_direction`` (n, J, 3, body), ``max_thrust_N``, ``isp_s``,
     ``min_on_time_s``, ``thruster_present``; ``fsw_max_thrust_N``, ``fsw_thruster_direction``: what the flight
     software believes they are (the allocation and the modulators use these; the nominal values, which a Monte
-    Carlo campaign's thrust errors leave as they are while it disperses the thrusters themselves). Wheels (n, W): ``wheel_axis`` (n, W, 3), ``wheel_inertia_kg_m2``,
+    Carlo campaign's thrust errors leave as they are while it disperses the thrusters themselves). Wheels (n, W):
+    ``wheel_axis`` (n, W, 3), ``wheel_inertia_kg_m2``,
     ``wheel_max_torque_Nm``, ``wheel_max_speed_rad_s``, ``wheel_speed_rad_s`` (initial), ``wheel_present``.
     Manoeuvres (n, M): ``maneuver_t_s`` (sorted; $+\\infty$ padding), ``maneuver_dv_m_s`` (n, M, 3),
     ``maneuver_body`` (1: ``dv`` in the body frame, 0: LVLH), ``maneuver_isp_s``. ``propellant_kg`` (n,), part of
