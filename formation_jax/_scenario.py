@@ -707,10 +707,6 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
     )
     control = _read_control(ctx, data) if "control" in data else None
     flight = _read_flight(ctx, data, fl, followers, T, control is not None)
-    if flight is not None and st["model"] == "absolute":
-        raise ctx.fail("simulation.model", 'flight software ([control] period_s, thrusters, wheels, manoeuvres, '
-                                           'propellant) runs with model = "relative" or "relative-eci" for now, not '
-                                           '"absolute"')
     tuning = _read_tuning(ctx, data["tuning"]) if "tuning" in data else None
     if tuning is not None and control is None:
         raise ctx.fail("tuning", 'a [tuning] section needs a [control] section with control.kind = "pd" or '

@@ -288,13 +288,6 @@ def test_the_discrete_adjoint_refuses_flight_software_with_the_adjoints_that_wor
         fj.simulate(cw, adjoint=fj.DiscreteAdjoint())
 
 
-def test_flight_software_needs_the_relative_model():
-    d = copy.deepcopy(CW)
-    d["simulation"]["model"] = "absolute"
-    with pytest.raises(fj.ScenarioError, match='simulation.model: flight software .* model = "relative"'):
-        fj.scenario_from_dict(d, "bad.toml")
-
-
 def test_tune_lowers_the_cost_through_schmitt_pulses_and_wheels():
     d = copy.deepcopy(THRUSTERS)
     f = d["followers"][0]
@@ -355,12 +348,14 @@ def test_the_command_writes_the_ticks_and_refuses_them_without_a_period(tmp_path
     assert "--actuators" in capsys.readouterr().err and not (tmp_path / "b.csv").exists()
 
 
-def test_the_eci_form_flies_the_same_loop(thrusters):
-    """Seed 002's ECI form (model "relative-eci") with the same thrusters, tank and burn: the same trajectory, mass
-    and firings as the relative model, to the integration tolerance."""
+@pytest.mark.parametrize("model,form", [("relative-eci", 1), ("absolute", 1), ("absolute", 4)])
+def test_every_model_flies_the_same_loop(thrusters, model, form):
+    """Seed 002's ECI form and seed 000's absolute formation (forms 1 and 4: inertial and body derivatives) with the
+    same thrusters, tank and burn: the trajectory, mass and firings of the relative model, to the integration
+    tolerance."""
     rel = fj.simulate(thrusters)
     eci = fj.simulate(eqx.tree_at(lambda s: s.simulation, thrusters,
-                                  dataclasses.replace(thrusters.simulation, model="relative-eci")))
+                                  dataclasses.replace(thrusters.simulation, model=model, form=form)))
     assert np.max(np.abs(np.asarray(rel.p - eci.p))) <= 1e-6
     assert np.max(np.abs(np.asarray(rel.v - eci.v))) <= 1e-8
     np.testing.assert_allclose(np.asarray(eci.mass_kg), np.asarray(rel.mass_kg), rtol=1e-9)

@@ -413,14 +413,40 @@ def solve_absolute(sc: Scenario, ap: AbsoluteParams, inputs, **integrate_kwargs)
     sol = integrate(sc, absolute_vector_field, absolute_initial_state(sc, ap), (ap, inputs),
                     t1=sc.simulation.duration_s, ts=output_times(sc), flatten=ap.model.leader,
                     separation=jax.tree_util.Partial(_relative_motion, ap=ap),  # ap a leaf, not a closure
-                    separation_linear=False, **integrate_kwargs)
+                    separation_linear=False, flight=ABSOLUTE_HOOKS, **integrate_kwargs)
+    flight = {}
+    if sc.flight is not None:  # (states, FlightOutputs)
+        states, out = sol.ys
+        sol = eqx.tree_at(lambda s: s.ys, sol, states)
+        flight = out.trajectory_fields()
     ys, lks = jax.vmap(lambda y: relative_state(y, ap))(sol.ys)
     nu = unwrap_true_anomaly(ys.nu, sc.orbit.true_anomaly_rad)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l),
         w_l=ys.w_l, r_l=ys.r_l, v_l=ys.v_l, omega_l=jax.vmap(LeaderKinematics.frame_rate)(lks),
         q_norm=jnp.linalg.norm(sol.ys.q[:, 1:], axis=-1), stats=sol.stats,
-        result=result_code(sol), **trajectory_fields(sol, sc.followers.count))
+        result=result_code(sol), **trajectory_fields(sol, sc.followers.count), **flight)
+
+
+def _view(y: AbsoluteState, ap: AbsoluteParams):
+    """What the vector field gives its ``inputs`` (the flight software's view, :class:`formation_jax._flight.loop.
+    Loop`): the relative state, the leader kinematics, the relative model's parameters."""
+    ys, lk = relative_state(y, ap)
+    return ys, lk, ap.model
+
+
+def _kick(y: AbsoluteState, dv_lvlh, ap: AbsoluteParams):
+    """An impulse on each follower's centre of mass: its velocity, and so its body point's (the rate is unchanged:
+    eq. 24), changed by $R_l^i\,\Delta v$ (ECI; body components in forms 2 and 4)."""
+    b = _bodies(y, ap)
+    dv_eci = dv_lvlh @ _leader(y, b, ap).R_i_l  # LVLH -> ECI components
+    if not ap.inertial:
+        dv_eci = jnp.einsum("nji,nj->ni", b.R[1:], dv_eci)  # ECI -> body
+    return eqx.tree_at(lambda y: y.u, y, y.u.at[1:].add(dv_eci))
+
+
+ABSOLUTE_HOOKS = (_view, _kick, lambda ap: ap.model)
+"""The absolute model's hooks of the flight-software loop (:func:`formation_jax._solve.integrate.integrate`)."""
 
 
 def _relative_motion(y: AbsoluteState, *, ap: AbsoluteParams):
