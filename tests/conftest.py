@@ -66,6 +66,8 @@ LONG = (
     "tests/test_model.py::test_model_grads",
     "tests/test_notebooks.py::test_notebook_runs[04_model_forms.ipynb",
     "tests/test_notebooks.py::test_notebook_runs[06_formation_design.ipynb",
+    "tests/test_flight.py::test_tune_lowers_the_cost_through_schmitt_pulses_and_wheels",  # the gradient test stays
+    "tests/test_flight.py::test_every_model_flies_the_same_loop[absolute-4",  # absolute form 1 stays
 )
 
 

@@ -436,7 +436,7 @@ def _view(y: AbsoluteState, ap: AbsoluteParams):
 
 
 def _kick(y: AbsoluteState, dv_lvlh, ap: AbsoluteParams):
-    """An impulse on each follower's centre of mass: its velocity, and so its body point's (the rate is unchanged:
+    r"""An impulse on each follower's centre of mass: its velocity, and so its body point's (the rate is unchanged:
     eq. 24), changed by $R_l^i\,\Delta v$ (ECI; body components in forms 2 and 4)."""
     b = _bodies(y, ap)
     dv_eci = dv_lvlh @ _leader(y, b, ap).R_i_l  # LVLH -> ECI components

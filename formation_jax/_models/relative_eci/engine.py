@@ -238,7 +238,7 @@ def _view(y: ECIState, ep: ECIParams):
 
 
 def _kick(y: ECIState, dv_lvlh, ep: ECIParams):
-    """An impulse: $\dot p^i$ changed by $R_l^i\,\Delta v$ (the relative velocity seen in LVLH changes by
+    r"""An impulse: $\dot p^i$ changed by $R_l^i\,\Delta v$ (the relative velocity seen in LVLH changes by
     $\Delta v$, LVLH's own motion does not)."""
     R = _R_l_i(y, ep.model, ep.raan, leader_kinematics(y, ep.model))
     return eqx.tree_at(lambda y: y.p_i_dot, y, y.p_i_dot + dv_lvlh @ R.T)
