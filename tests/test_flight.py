@@ -6,6 +6,7 @@ through the thrusters against central differences, and the scenario errors."""
 import copy
 import dataclasses
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -198,12 +199,15 @@ def test_an_empty_tank_gives_no_thrust(thrusters):
 def test_gradient_through_the_thrusters_matches_central_differences(thrusters):
     sc = eqx.tree_at(lambda s: s.simulation.duration_s, thrusters, jnp.asarray(30.0))
 
-    def cost(kd):
-        tr = fj.simulate(eqx.tree_at(lambda s: s.control.kd, sc, kd))
+    def cost(kd, adjoint=None):
+        tr = fj.simulate(eqx.tree_at(lambda s: s.control.kd, sc, kd), adjoint=adjoint)
         return jnp.sum(tr.p[-1] ** 2) + 100.0 * jnp.sum(tr.v[-1] ** 2)
 
     kd = sc.control.kd
     g = np.asarray(jax.grad(cost)(kd))
+    # forward mode (diffrax.ForwardMode) through the same loop: the same derivative
+    _, jvp = jax.jvp(lambda k: cost(k, diffrax.ForwardMode()), (kd,), (jnp.zeros(6).at[0].set(1.0),))
+    assert float(jvp) == pytest.approx(g[0], rel=1e-8)
     h = 1e-4
     for i in (0, 1, 2, 5):  # the attitude gains too: the body turns the thrust during a pulse, and saturation
         e = jnp.zeros(6).at[i].set(h * kd[i] / kd[0])  # is per thruster, in the body axes

@@ -42,6 +42,7 @@ from jaxtyping import Array, Float
 from .. import actuators
 from .._math.linalg import cross
 from .._math.quaternion import quat_multiply, quat_rotate, quat_rotate_inverse
+from .._solve.wrapped import DelegatingSolver
 from .allocation import thruster_forces, wheel_torques
 from .config import G0, FlightSoftware
 
@@ -320,37 +321,11 @@ class Loop(eqx.Module):
         return y, m
 
 
-class FlightSolver(diffrax.AbstractWrappedSolver):
+class FlightSolver(DelegatingSolver):
     """``solver`` stepping the loop (module docstring): the mode of each step's start in ``args``, the events at
     its end processed."""
 
-    solver: diffrax.AbstractSolver
     loop: Loop
-
-    @property
-    def term_structure(self):
-        return self.solver.term_structure
-
-    @property
-    def scan_kind(self):
-        return getattr(self.solver, "scan_kind", None)
-
-    @property
-    def interpolation_cls(self):
-        return self.solver.interpolation_cls
-
-    @property
-    def term_compatible_contr_kwargs(self):
-        return self.solver.term_compatible_contr_kwargs
-
-    def order(self, terms):
-        return self.solver.order(terms)
-
-    def strong_order(self, terms):
-        return self.solver.strong_order(terms)
-
-    def error_order(self, terms):
-        return self.solver.error_order(terms)
 
     def _args(self, t, y, args):
         return args, self.loop.mode(t, y[1])

@@ -87,6 +87,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .wrapped import DelegatingSolver
+
 __all__ = ["ClosestApproach", "ClosestApproachSolver", "pair_indices", "separation_matrices"]
 
 
@@ -272,7 +274,7 @@ def _prefix_count(ok):
     return (x + (c - total)[:, None]).reshape(L)
 
 
-class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
+class ClosestApproachSolver(DelegatingSolver):
     """``solver`` plus the running closest approach of every pair (module docstring).
 
     ``separation(y) -> (positions (n, 3), rates (n, 3))`` of the followers relative to the leader; ``linear``:
@@ -281,41 +283,12 @@ class ClosestApproachSolver(diffrax.AbstractWrappedSolver):
     ``screen``: screen the follower pairs (module docstring; with a linear ``separation`` and every follower pair),
     else search every pair in every step where one needs it."""
 
-    solver: diffrax.AbstractSolver
     separation: Callable = eqx.field(static=True)
     pairs: tuple[tuple[int, ...], tuple[int, ...]] = eqx.field(static=True)
     linear: bool = eqx.field(static=True, default=True)
     iterations: int = eqx.field(static=True, default=2)
     """Gauss-Newton steps per step and pair, each one evaluation of the interpolant (module docstring)."""
     screen: bool = eqx.field(static=True, default=True)
-
-    @property
-    def term_structure(self):
-        return self.solver.term_structure
-
-    @property
-    def scan_kind(self):  # read by diffrax's adjoints; :func:`wrap` sets the wrapped solver's as they would
-        return getattr(self.solver, "scan_kind", None)
-
-    @property
-    def interpolation_cls(self):  # the wrapped solver's own dense output
-        return self.solver.interpolation_cls
-
-    @property
-    def term_compatible_contr_kwargs(self):
-        return self.solver.term_compatible_contr_kwargs
-
-    def order(self, terms):
-        return self.solver.order(terms)
-
-    def strong_order(self, terms):
-        return self.solver.strong_order(terms)
-
-    def error_order(self, terms):
-        return self.solver.error_order(terms)
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
 
     @property
     def _screened_n(self) -> int | None:
@@ -624,6 +597,17 @@ def trajectory_fields(sol, n: int) -> dict:
                 min_follower_separation_t_s=t_ff)
 
 
+def stage_loop_for(solver, adjoint):
+    """``solver`` with the stage loop ``adjoint`` can differentiate through a wrapper (:func:`wrap`'s docstring):
+    diffrax's ``ForwardMode`` and ``DirectAdjoint`` set it on a bare Runge-Kutta solver, not on one inside another
+    solver."""
+    if isinstance(solver, diffrax.AbstractRungeKutta) and solver.scan_kind is None:
+        kind = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}.get(type(adjoint))
+        if kind is not None:
+            solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
+    return solver
+
+
 def wrap(solver, separation, n: int, *, linear: bool = True, between_followers: bool = True,
          group: int | None = None, adjoint=None, screen: bool = True) -> ClosestApproachSolver:
     """``solver`` (default: the package's) wrapped to track the closest approach of the pairs of
@@ -635,11 +619,7 @@ def wrap(solver, separation, n: int, *, linear: bool = True, between_followers: 
     False: the all-pairs search, the same minima to rounding)."""
     from .ode import DEFAULT_SOLVER
 
-    solver = DEFAULT_SOLVER() if solver is None else solver
-    if isinstance(solver, diffrax.AbstractRungeKutta) and solver.scan_kind is None:
-        kind = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}.get(type(adjoint))
-        if kind is not None:
-            solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
+    solver = stage_loop_for(DEFAULT_SOLVER() if solver is None else solver, adjoint)
     if isinstance(separation, jax.tree_util.Partial):  # a static field: its arrays closed over, not static leaves
         fn = separation
         separation = lambda y: fn(y)  # noqa: E731

@@ -19,7 +19,7 @@ from jax.flatten_util import ravel_pytree
 from .._scenario import Scenario
 from .adjoint import DiscreteAdjoint, saved_states
 from .closest_approach import of_solution as closest_approach  # noqa: F401  (read by Monte Carlo)
-from .closest_approach import wrap
+from .closest_approach import stage_loop_for, wrap
 from .ode import DEFAULT_SOLVER, solve_ode
 
 
@@ -132,7 +132,7 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
     loop = Loop(fsw, t1, view, kick, model)
     dtype = jax.tree.leaves(y0)[0].dtype
     state0, _ = loop.process(jnp.zeros((), dtype), (y0, loop.initial_memory(n, dtype)), args)
-    solver = FlightSolver(DEFAULT_SOLVER() if solver is None else solver, loop)
+    solver = FlightSolver(stage_loop_for(DEFAULT_SOLVER() if solver is None else solver, adjoint), loop)
     if separation is not None:
         plant = (lambda s: separation(unravel(s[0]))) if flatten else (lambda s: separation(s[0]))
         solver = wrap(solver, plant, n, linear=separation_linear, adjoint=adjoint)
