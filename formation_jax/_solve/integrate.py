@@ -173,6 +173,15 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
     return eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[0], (ys, out)))
 
 
+def split_flight(sc: Scenario, sol):
+    """``(sol, fields)``: a solve of :func:`integrate` with its engine's flight hooks, its ``ys`` the states alone,
+    and the flight software's :class:`formation_jax.Trajectory` fields (``{}`` without ``sc.flight``)."""
+    if sc.flight is None:
+        return sol, {}
+    states, out = sol.ys
+    return eqx.tree_at(lambda s: s.ys, sol, states), out.trajectory_fields()
+
+
 def _plant_norm(scaled_error):
     """The step-size controller's error norm over the plant's state alone (the loop's memory has no error)."""
     return optx.rms_norm(scaled_error[0])

@@ -27,7 +27,7 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
     from .._models.absolute.engine import solve_absolute
     from .._models.relative_eci.engine import solve_relative_eci
     from .closest_approach import trajectory_fields
-    from .integrate import integrate
+    from .integrate import integrate, split_flight
     from .ode import output_times, result_code
 
     prm = model_params(sc)
@@ -42,11 +42,8 @@ def _solve(sc: Scenario, solver, adjoint, progress_meter, throw, max_steps, inpu
                     ts=output_times(sc), solver=solver, adjoint=adjoint, progress_meter=progress_meter,
                     max_steps=max_steps, throw=throw, dt0=dt0, flatten=prm.leader, separation=_relative_motion,
                     flight=RELATIVE_HOOKS)
+    sol, flight = split_flight(sc, sol)
     ys: FormationState = sol.ys
-    flight = {}
-    if sc.flight is not None:
-        ys, out = ys
-        flight = out.trajectory_fields()
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
         t=sol.ts, p=ys.p, v=ys.v, q=quat_canonical(ys.q), w=ys.w, nu=nu, q_l=quat_canonical(ys.q_l), w_l=w_l,

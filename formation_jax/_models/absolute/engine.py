@@ -74,7 +74,7 @@ from ..._orbit.kepler import elements_to_eci, frame_transport, lvlh_matrix, true
 from ..._orbit.leader import E_Z, OsculatingFrame
 from ..._perturbations.gravity_gradient import gravity_gradient_torque
 from ..._solve.closest_approach import trajectory_fields
-from ..._solve.integrate import integrate
+from ..._solve.integrate import integrate, split_flight
 from ..._solve.ode import output_times, result_code
 from ..relative.dynamics import (
     QUATERNION_STABILIZATION,
@@ -414,11 +414,7 @@ def solve_absolute(sc: Scenario, ap: AbsoluteParams, inputs, **integrate_kwargs)
                     t1=sc.simulation.duration_s, ts=output_times(sc), flatten=ap.model.leader,
                     separation=jax.tree_util.Partial(_relative_motion, ap=ap),  # ap a leaf, not a closure
                     separation_linear=False, flight=ABSOLUTE_HOOKS, **integrate_kwargs)
-    flight = {}
-    if sc.flight is not None:  # (states, FlightOutputs)
-        states, out = sol.ys
-        sol = eqx.tree_at(lambda s: s.ys, sol, states)
-        flight = out.trajectory_fields()
+    sol, flight = split_flight(sc, sol)
     ys, lks = jax.vmap(lambda y: relative_state(y, ap))(sol.ys)
     nu = unwrap_true_anomaly(ys.nu, sc.orbit.true_anomaly_rad)
     return Trajectory(

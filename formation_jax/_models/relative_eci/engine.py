@@ -56,7 +56,7 @@ from ..._math.quaternion import quat_canonical, quat_rotate_inverse, quat_T
 from ..._orbit.kepler import R_i_l
 from ..._perturbations.gravity_gradient import gravity_gradient_torque
 from ..._solve.closest_approach import trajectory_fields
-from ..._solve.integrate import integrate
+from ..._solve.integrate import integrate, split_flight
 from ..._solve.ode import output_times, result_code
 from ..relative.dynamics import (
     QUATERNION_STABILIZATION,
@@ -218,11 +218,7 @@ def solve_relative_eci(sc: Scenario, prm: ModelParams, inputs, **integrate_kwarg
     sol = integrate(sc, relative_eci_vector_field, relative_eci_initial_state(sc, ep), (ep, inputs),
                     t1=sc.simulation.duration_s, ts=output_times(sc), flatten=prm.leader,
                     separation=_relative_motion, flight=ECI_HOOKS, **integrate_kwargs)
-    flight = {}
-    if sc.flight is not None:  # (states, FlightOutputs)
-        eci, out = sol.ys
-        sol = eqx.tree_at(lambda s: s.ys, sol, eci)
-        flight = out.trajectory_fields()
+    sol, flight = split_flight(sc, sol)
     ys = jax.vmap(lambda y: relative_state(y, ep))(sol.ys)
     nu, r_l, v_l, omega_l, w_l = leader_track(sc, prm, ys)
     return Trajectory(
