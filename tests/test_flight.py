@@ -204,7 +204,8 @@ def test_gradient_through_the_thrusters_matches_central_differences(thrusters):
         return jnp.sum(tr.p[-1] ** 2) + 100.0 * jnp.sum(tr.v[-1] ** 2)
 
     kd = sc.control.kd
-    g = np.asarray(jax.grad(cost)(kd))
+    # fj.DiscreteAdjoint(): with the loop, diffrax's RecursiveCheckpointAdjoint (simulate's default) in its place
+    g = np.asarray(jax.grad(lambda k: cost(k, fj.DiscreteAdjoint()))(kd))
     # forward mode (diffrax.ForwardMode) through the same loop: the same derivative
     _, jvp = jax.jvp(lambda k: cost(k, diffrax.ForwardMode()), (kd,), (jnp.zeros(6).at[0].set(1.0),))
     assert float(jvp) == pytest.approx(g[0], rel=1e-8)
@@ -285,11 +286,6 @@ def test_latency_without_a_period_is_an_error():
     d["control"] = {k: v for k, v in _pd(1.0).items() if k != "period_s"} | {"latency_s": 0.1}
     with pytest.raises(fj.ScenarioError, match="control.latency_s: only used with control.period_s"):
         fj.scenario_from_dict(d, "bad.toml")
-
-
-def test_the_discrete_adjoint_refuses_flight_software_with_the_adjoints_that_work(cw):
-    with pytest.raises(ValueError, match="RecursiveCheckpointAdjoint"):
-        fj.simulate(cw, adjoint=fj.DiscreteAdjoint())
 
 
 def test_tune_lowers_the_cost_through_schmitt_pulses_and_wheels():

@@ -130,8 +130,8 @@ def _flight_kick(yc, dv_lvlh, params):
 
 def _flight_cost(scenario: Scenario, prm, w, y0, *, solver, adjoint, max_steps, throw):
     """J with the scenario's flight software in the loop (:mod:`formation_jax._flight.loop`), differentiated by
-    diffrax's ``RecursiveCheckpointAdjoint`` where a :class:`DiscreteAdjoint` is asked for (or none): the
-    package's discrete adjoint does not yet see the loop's events."""
+    diffrax's ``RecursiveCheckpointAdjoint`` where a :class:`DiscreteAdjoint` is asked for (or none), as
+    :class:`DiscreteAdjoint` documents."""
     import diffrax
 
     if adjoint is None or isinstance(adjoint, DiscreteAdjoint):

@@ -87,6 +87,11 @@ class DiscreteAdjoint(diffrax.AbstractAdjoint):
         segment_steps: steps per segment in the segmented mode (default :data:`SEGMENT_STEPS`): the dense output of
             one segment is held at a time; a solve of at most this many steps is never recomputed.
 
+    With flight software in the loop (``Scenario.flight``: sampled control, thrusters, wheels, manoeuvres) the
+    solve's steps end at events that depend on the state and the state jumps there; its gradient is then
+    diffrax's ``RecursiveCheckpointAdjoint``'s (the same derivative of the discrete solution, the events included),
+    taken in its place.
+
     Only explicit Runge-Kutta solvers (diffrax's ``AbstractERK``: ``Tsit5``, ``Dopri5``, ``Dopri8``, ...) and
     reverse mode.
     """

@@ -17,7 +17,7 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
 from .._scenario import Scenario
-from .adjoint import DiscreteAdjoint, saved_states
+from .adjoint import DiscreteAdjoint, _tableau, saved_states
 from .closest_approach import of_solution as closest_approach  # noqa: F401  (read by Monte Carlo)
 from .closest_approach import stage_loop_for, wrap
 from .ode import DEFAULT_SOLVER, solve_ode
@@ -106,10 +106,9 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
     """:func:`integrate` with the scenario's flight software in the loop (:mod:`formation_jax._flight.loop`)."""
     from .._flight.loop import EventClip, FlightSolver, Loop
 
-    if isinstance(adjoint, DiscreteAdjoint):
-        raise ValueError("formation_jax.DiscreteAdjoint does not yet differentiate a solve with flight software "
-                         "([control] period_s, thrusters, wheels or manoeuvres): use "
-                         "diffrax.RecursiveCheckpointAdjoint() (simulate's default) or diffrax.ForwardMode()")
+    if isinstance(adjoint, DiscreteAdjoint):  # the loop's events live in diffrax's loop: its checkpointed adjoint
+        _tableau(solver if solver is not None else DEFAULT_SOLVER())  # the same solvers as without the loop
+        adjoint = diffrax.RecursiveCheckpointAdjoint()
     view, kick, model = flight
     fsw = sc.flight
     n = sc.followers.count
