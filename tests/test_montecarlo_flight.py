@@ -90,9 +90,9 @@ def mc(sc):
 
 def test_shared_stepping_refuses_flight_software_and_auto_is_independent(sc, mc):
     assert resolve_stepping(sc) == "independent"
-    with pytest.raises(ValueError, match=r'shared" does not yet run flight software.*use stepping="independent"'):
+    with pytest.raises(ValueError, match=r'thruster pulses .* need stepping="independent"'):
         fj.monte_carlo(sc, stepping="shared", chunk=CHUNK, progress=False)
-    with pytest.raises(ValueError, match="does not yet run flight software"):
+    with pytest.raises(ValueError, match="thruster pulses"):
         fj.monte_carlo(sc, group=4, chunk=CHUNK, progress=False)
     assert (mc.stepping, mc.group) == ("independent", 0)
     assert mc.failures == 0
@@ -270,3 +270,30 @@ def test_a_flight_dispersion_without_its_hardware_is_an_error_naming_the_key(bas
     bad = eqx.tree_at(lambda m: getattr(m.dispersion, key), sc.montecarlo, jnp.asarray(0.01))
     with pytest.raises(ValueError, match=f"montecarlo.dispersion.{key}: disperses"):
         fj.monte_carlo(sc, montecarlo=bad, progress=False)
+
+
+HELD = {  # sampled control with a held force and torque (no thrusters, no wheels) and a burn: events common to all
+    "orbit": {"semi_major_axis_km": 6878.137, "eccentricity": 0.001},
+    "followers": [{"initial": {"position_m": [5.0, -10.0, 2.0]}, "propellant_kg": 1.0,
+                   "maneuvers": [{"t_s": 20.0, "dv_m_s": [0.0, 0.01, 0.002], "isp_s": 200.0}]}],
+    "control": {"kind": "pd", "position_m": [0.0, 0.0, 0.0], "attitude": [1.0, 0.0, 0.0, 0.0], "period_s": 2.0,
+                "latency_s": 0.5, "kp": [0.01, 0.01, 0.01, 1e-5, 1e-5, 1e-5], "kd": [0.3, 0.3, 0.3, 1e-3, 1e-3, 1e-3]},
+    "simulation": {"duration_s": 40.0, "output_step_s": 10.0, "rtol": 1e-8, "atol": 1e-8},
+    "montecarlo": {"samples": CHUNK, "seed": 3, "dispersion": {"position_m": [0.5, 0.5, 0.5],
+                                                             "maneuver_fraction": 0.1, "maneuver_pointing_rad": 0.05}},
+}
+
+
+def test_shared_stepping_runs_held_commands_and_burns_as_independent_stepping_does():
+    """Ticks, command starts and burns are events of every sample at once: auto takes shared stepping, whose
+    samples agree with independent stepping to the integration tolerance."""
+    sc = fj.scenario_from_dict(copy.deepcopy(HELD), "held.toml")
+    assert resolve_stepping(sc) == "shared"
+    shared = fj.monte_carlo(sc, stepping="shared", group=CHUNK, chunk=CHUNK, progress=False)
+    alone = fj.monte_carlo(sc, stepping="independent", chunk=CHUNK, progress=False)
+    assert shared.failures == alone.failures == 0
+    np.testing.assert_allclose(shared.final_position_m, alone.final_position_m, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(shared.final_velocity_m_s, alone.final_velocity_m_s, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(shared.propellant_kg, alone.propellant_kg, rtol=0, atol=1e-13)  # m0 - m: rounding
+    np.testing.assert_allclose(shared.delta_v_m_s, alone.delta_v_m_s, rtol=1e-12)
+    assert len(np.unique(shared.delta_v_m_s)) == CHUNK  # each sample's drawn burn

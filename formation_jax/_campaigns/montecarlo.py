@@ -397,6 +397,8 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
 
     sc = big
     ts = output_times(sc)
+    if scenario.flight is not None:  # the ticks and manoeuvres are common to the group: one loop for all of it
+        return _solve_shared_flight(scenario, inputs, big, prm, vector_field, norm, solver, max_steps)
     # the closest approach of every follower to the leader (no pairs across samples)
     tracking = wrap(solver, lambda y: (y.p, y.v), S * n, between_followers=False)
     sol = diffrax.diffeqsolve(
@@ -427,6 +429,70 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
                    min_separation=jnp.sqrt(closest_approach(sol).d2).reshape(S, n),
                    result=jnp.broadcast_to(result_code(sol), (S,)),
                    num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)))
+
+
+def _solve_shared_flight(scenario: Scenario, inputs: DrawnInputs, big: Scenario, prm, vector_field, norm, solver,
+                         max_steps) -> _Solved:
+    """:func:`_solve_shared` with flight software without thrusters or wheels (:func:`shared_stepping_refusal`):
+    the control ticks, the commands' starts and the manoeuvres (at their scenario times, whatever their drawn
+    $\Delta v$) are events of every sample at once, so the group's one solve steps to them as one formation does
+    (:mod:`formation_jax._flight.loop`); the group's error norm and frozen samples as without flight software."""
+    import diffrax
+
+    from .._flight.loop import EventClip, FlightSolver, Loop
+    from .._solve.closest_approach import stage_loop_for, wrap
+    from .._solve.integrate import closest_approach
+    from .._solve.ode import DEFAULT_SOLVER, output_times, result_code
+    from .._solve.simulate import RELATIVE_HOOKS
+
+    S, n = inputs.mass_kg.shape
+
+    def tile(x):  # (n, ...) -> (S n, ...), sample-major as the followers
+        return jnp.broadcast_to(x, (S,) + x.shape).reshape((S * n,) + x.shape[1:])
+
+    hw = jax.tree.map(tile, scenario.flight.hardware)
+    if inputs.maneuver_dv_m_s is not None:  # each sample's drawn burns
+        dv = inputs.maneuver_dv_m_s.reshape((S * n,) + hw.maneuver_dv_m_s.shape[1:])
+        hw = eqx.tree_at(lambda h: h.maneuver_dv_m_s, hw, dv)
+    fsw = eqx.tree_at(lambda f: f.hardware, scenario.flight, hw)
+    T = big.simulation.duration_s
+    loop = Loop(fsw, T, *RELATIVE_HOOKS)
+    args = (prm, big.control)
+    y0 = initial_state(big, prm)
+    state0, _ = loop.process(jnp.zeros_like(T), (y0, loop.initial_memory(S * n, y0.p.dtype)), args)
+    inner = stage_loop_for(DEFAULT_SOLVER() if solver is None else solver, None)
+    tracking = wrap(FlightSolver(inner, loop), lambda s: (s[0].p, s[0].v), S * n, between_followers=False)
+    ts = output_times(big)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(loop.field(vector_field)),
+        tracking,
+        t0=jnp.zeros_like(T),
+        t1=T,
+        dt0=None,
+        y0=state0,
+        args=args,
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, s, a: (s[0].p, s[0].nu)),
+                                    diffrax.SubSaveAt(ts=ts[-1:], fn=lambda t, s, a: (s[0].v, s[0].q, s[0].w,
+                                                                                      s[1].spent, s[1].delta_v))],
+                              solver_state=True),
+        stepsize_controller=EventClip(diffrax.PIDController(rtol=big.simulation.rtol, atol=big.simulation.atol,
+                                                            norm=lambda e: norm(e[0])), loop),
+        max_steps=big.simulation.max_steps if max_steps is None else max_steps,
+        throw=False,
+    )
+    (p, nu), (v, q, w, spent, delta_v) = sol.ys
+
+    def per_sample(x):  # (T, S n, k) -> (S, T, n, k)
+        T_ = x.shape[0]
+        return jnp.moveaxis(x.reshape((T_, S, n) + x.shape[2:]), 1, 0)
+
+    p_orbit = prm.p_orbit
+    return _Solved(p=per_sample(p), v=per_sample(v), q=per_sample(quat_canonical(q)), w=per_sample(w),
+                   r_l=jnp.broadcast_to(orbit_radius(p_orbit, prm.e, nu), (S,) + nu.shape),
+                   min_separation=jnp.sqrt(closest_approach(sol).d2).reshape(S, n),
+                   result=jnp.broadcast_to(result_code(sol), (S,)),
+                   num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)),
+                   propellant=spent[-1].reshape(S, n), delta_v=delta_v[-1].reshape(S, n))
 
 
 def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_p) -> dict[str, jax.Array]:
@@ -547,16 +613,18 @@ def _statistics(err_T: np.ndarray, ok: np.ndarray, shape: tuple) -> dict[str, np
 
 def shared_stepping_refusal(scenario: Scenario) -> str | None:
     """Why ``stepping="shared"`` cannot solve ``scenario`` (``None`` when it can): a group is one formation of the
-    relative model (seed 002 eqs. 30-31) around one undispersed leader."""
+    relative model (seed 002 eqs. 30-31) around one undispersed leader, with events (flight software's ticks,
+    commands, manoeuvres) common to the group."""
     if scenario.simulation.model != "relative":
         return (f'stepping="shared" integrates the relative model; simulation.model = '
                 f'"{scenario.simulation.model}" needs stepping="independent"')
     if scenario.perturbations.perturbs_leader:
         return ('stepping="shared" integrates one leader for a whole group of samples; with perturbations.leader '
                 "each sample's leader has its own drag (use stepping=\"independent\")")
-    if scenario.flight is not None:
-        return ('stepping="shared" does not yet run flight software ([control] period_s, thrusters, wheels, '
-                'manoeuvres, propellant); use stepping="independent"')
+    hw = None if scenario.flight is None else scenario.flight.hardware
+    if hw is not None and (hw.thrusters or hw.wheels):
+        return ('stepping="shared" steps a whole group to its events: each sample\'s thruster pulses and wheel limits '
+                'would end the group\'s steps (thousands per tick); thrusters and wheels need stepping="independent"')
     return None
 
 
