@@ -194,7 +194,7 @@ def swarm(n, seed=0, box_m=300.0, speed_m_s=0.3, duration=600.0, step=0.5):
 
 
 def grid_minima(p):
-    """Every follower pair's smallest distance over the output grid (T, n, 3) -> (n, n), and how far above its
+    r"""Every follower pair's smallest distance over the output grid (T, n, 3) -> (n, n), and how far above its
     continuous minimum it can lie: a quarter of the grid's second difference there (twice the parabola's
     $d''\,(\Delta t / 2)^2 / 2$), zero where it is at the grid's first or last point (an exact state)."""
     d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
