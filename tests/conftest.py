@@ -38,9 +38,9 @@ LONGEST_FIRST = ("test_adjoint.py", "test_distributed.py", "test_formulations.py
 
 
 # ---- the long tier: outside the default run (and so outside .ci/run), run with `pytest -m long` (every test:
-# `pytest -m "long or not long"`). Each one repeats, on another form, tableau or model, a check that stays in the
-# default run; together they are about a third of the suite's time on a 2-core machine (the durations of
-# `pytest --durations=0` on it), which the default run keeps under 20 minutes.
+# `pytest -m "long or not long"`). Each one repeats, on another form, tableau, model or campaign path, a check that
+# stays in the default run (and four of the seven notebooks); together they are about half of the suite's time on
+# a 2-core machine (the durations of `pytest --durations=0` on it), which keeps the default run under 20 minutes.
 LONG = (
     "tests/test_adjoint.py::test_other_tableau_and_vmap",  # Dopri5 and vmap; Tsit5 is checked in the default run
     "tests/test_adjoint.py::test_whole_scenario_gradient_matches_forward_mode",  # every leaf; the gains stay
@@ -68,6 +68,33 @@ LONG = (
     "tests/test_notebooks.py::test_notebook_runs[06_formation_design.ipynb",
     "tests/test_flight.py::test_tune_lowers_the_cost_through_schmitt_pulses_and_wheels",  # the gradient test stays
     "tests/test_flight.py::test_every_model_flies_the_same_loop[absolute-4",  # absolute form 1 stays
+    # the same checks on the other models, forms and campaign paths (one of each family stays in the default run)
+    "tests/test_adjoint.py::test_discrete_adjoint_through_simulate_matches_recursive_checkpointing",  # segmented
+    "tests/test_adjoint.py::test_tune_takes_any_optax_optimizer",
+    "tests/test_cache.py::test_montecarlo_command_cold_warm_and_without_cache_write_the_same_bytes",  # distributed
+    "tests/test_closest_approach.py::test_monte_carlo_min_separation_and_keep_out",
+    "tests/test_closest_approach.py::test_buffer_overflow_equals_the_all_pairs_search",
+    "tests/test_closest_approach.py::test_every_model_reports_the_same_closest_approach[absolute",
+    "tests/test_closest_approach.py::test_every_model_reports_the_same_closest_approach[relative-eci",
+    "tests/test_perturbed_leader_truth.py::test_monte_carlo_samples_match_the_inertial_truth",
+    "tests/test_perturbed_leader_truth.py::test_perturbed_free_leader_matches_inertial_truth[relative-eci-sso",
+    "tests/test_perturbed_leader_truth.py::test_perturbed_free_leader_matches_inertial_truth[absolute-form1-sso",
+    "tests/test_perturbed_leader.py::test_monte_carlo_with_a_perturbed_leader",
+    "tests/test_perturbed_leader.py::test_forward_mode_matches_reverse_mode",
+    "tests/test_stm.py::test_perturbed_against_central_differences",
+    "tests/test_stm.py::test_every_model_gives_the_same_stm[relative-eci",
+    "tests/test_formulations.py::test_free_leader_matches_relative_and_truth[relative-eci",
+    "tests/test_formulations.py::test_free_leader_matches_relative_and_truth[absolute-form4-offset",
+    "tests/test_formulations.py::test_vector_field_gradients[absolute-form1-free",
+    "tests/test_formulations.py::test_vector_field_gradients[relative-eci-free",
+    "tests/test_formulations.py::test_lvlh_leader_with_gravity_gradient_matches_relative_and_truth[absolute-form3",
+    "tests/test_montecarlo_flight.py::test_shared_stepping_runs_held_commands_and_burns_as_independent_stepping",
+    "tests/test_figure_process.py::test_children_make_their_figures_ahead_and_draw_the_same_files",
+    "tests/test_inertial_truth.py::test_relative_model_matches_inertial_truth[e0.2-lvlh-tumbling",
+    # notebooks 01 and 03 stay in the default run; every notebook runs in the full one
+    "tests/test_notebooks.py::test_notebook_runs[02_monte_carlo.ipynb",
+    "tests/test_notebooks.py::test_notebook_runs[05_perturbed_leader.ipynb",
+    "tests/test_notebooks.py::test_notebook_runs[07_flight_software.ipynb",
 )
 
 
