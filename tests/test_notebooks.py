@@ -36,6 +36,7 @@ SMALL_PARAMETERS: dict[str, str] = {
     "05_perturbed_leader.ipynb": "ORBITS = 0.1\nSAMPLES_PER_ORBIT = 100\nSTEPS = 2\nHORIZON_S = 300.0",
     "06_formation_design.ipynb": "ORBITS = 1\nSAMPLES_PER_ORBIT = 20\nN_SEPARATIONS = 5\nN_ECCENTRICITIES = 2\n"
                                  "SAMPLES = 16\nMC_ORBITS = 1",
+    "07_flight_software.ipynb": "HORIZON_S = 200.0\nSTEPS = 2\nCONTINUOUS_STEPS = 2\nSAMPLES = 4",
 }
 """Source of the ``parameters`` cell, per notebook file name, for the test run."""
 
