@@ -22,6 +22,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._constants import R_EARTH
+from ._flight.config import FRAMES, MODULATORS, FlightSoftware, Hardware, num_ticks
 from ._io.oem import parse_epoch as parse_epoch  # the epoch of [orbit] is for CCSDS files
 from ._perturbations.atmosphere import ATMOSPHERES
 
@@ -309,7 +310,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "kd": ("vector6", None),
         "max_force_N": ("number", None),
         "max_torque_Nm": ("number", None),
-        # flight software (formation_jax._flight.config): sampled control, the thrusters' modulator
+        # flight software (_flight_software, formation_jax._flight.config): sampled control, the modulator
         "period_s": ("number", None),
         "latency_s": ("number", 0.0),
         "modulator": ("string", "none"),
@@ -717,13 +718,149 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
 
 
 def _read_flight(ctx: _Ctx, data: dict, followers_tables: list, followers: Followers, duration_s: float,
-                 has_controller: bool):
-    """``Scenario.flight`` (:func:`formation_jax._flight.config.read_flight`), or None without its keys."""
-    from ._flight.config import read_flight
-
+                 has_controller: bool) -> FlightSoftware | None:
+    """``Scenario.flight`` (:func:`_flight_software`), or None without its keys."""
     raw = data.get("control")
     c = _read_table(ctx, "control", raw, "control") if raw is not None else None
-    return read_flight(ctx, c, set(raw or ()), followers_tables, followers, duration_s, has_controller)
+    return _flight_software(ctx, c, set(raw or ()), followers_tables, followers, duration_s, has_controller)
+
+
+def _flight_software(ctx: _Ctx, control_table: dict | None, given: set, followers_tables: list,
+                     followers: Followers, duration_s: float, has_controller: bool) -> FlightSoftware | None:
+    """Build :class:`FlightSoftware` from the ``[control]`` table (after its generic reading; ``given``: the keys the
+    file itself gives) and the ``[[followers]]`` tables, or None where the file has none of the flight-software
+    keys (then every result is as without them, to the bit).
+
+    Raises:
+        ScenarioError: naming the file and the key (a thruster or wheel without ``period_s``, a period without a
+            controller, a latency of a period or more, a direction or axis that is not unit, ...).
+    """
+    c = control_table or {}
+    # the followers' tables as the file gives them, their kinds already checked (_read_table of each [[followers]])
+    per = [tuple(ft.get(key) or [] for key in ("thrusters", "wheels", "maneuvers")) for ft in followers_tables]
+    props = [None if ft.get("propellant_kg") is None else float(ft["propellant_kg"]) for ft in followers_tables]
+    any_hw = any(len(t) + len(w) + len(m) for t, w, m in per) or any(p is not None for p in props)
+    if c.get("period_s") is None and not any_hw:
+        for key in ("latency_s", "modulator", "level_on", "level_off"):
+            if key in given:
+                raise ctx.fail(f"control.{key}", "only used with control.period_s (sampled control)")
+        return None
+    period = c.get("period_s")
+    if period is not None:
+        _positive(ctx, "control.period_s", period)
+        if not has_controller:
+            raise ctx.fail("control.period_s", 'sampled control needs a controller: control.kind = "pd" or '
+                                               '"passivity"')
+    latency = c.get("latency_s", 0.0)
+    _positive(ctx, "control.latency_s", latency, strict=False)
+    if period is not None and not latency < period:
+        raise ctx.fail("control.latency_s", f"must be < control.period_s = {period!r}, got {latency!r}")
+    modulator = c.get("modulator", "none")
+    if modulator not in MODULATORS:
+        raise ctx.fail("control.modulator", f"unknown modulator {modulator!r} (known: {', '.join(MODULATORS)})")
+    l_on, l_off = c.get("level_on", 0.75), c.get("level_off", 0.25)
+    if not 0.0 <= l_off <= l_on:
+        raise ctx.fail("control.level_off", f"must satisfy 0 <= level_off <= level_on, got level_off = {l_off!r}, "
+                                            f"level_on = {l_on!r}")
+
+    n = len(followers_tables)
+    J = max(len(p[0]) for p in per)
+    W = max(len(p[1]) for p in per)
+    M = max(len(p[2]) for p in per)
+    a = {k: np.zeros(s) for k, s in (
+        ("thruster_position_m", (n, J, 3)), ("thruster_direction", (n, J, 3)), ("max_thrust_N", (n, J)),
+        ("isp_s", (n, J)), ("min_on_time_s", (n, J)), ("thruster_present", (n, J)), ("wheel_axis", (n, W, 3)),
+        ("wheel_inertia_kg_m2", (n, W)), ("wheel_max_torque_Nm", (n, W)), ("wheel_max_speed_rad_s", (n, W)),
+        ("wheel_speed_rad_s", (n, W)), ("wheel_present", (n, W)), ("maneuver_t_s", (n, M)),
+        ("maneuver_dv_m_s", (n, M, 3)), ("maneuver_body", (n, M)), ("maneuver_isp_s", (n, M)),
+        ("propellant_kg", (n,)), ("torque_weight", (n,)), ("ideal_force", (n,)), ("ideal_torque", (n,)))}
+    a["isp_s"][:] = np.inf
+    a["maneuver_isp_s"][:] = np.inf
+    a["maneuver_t_s"][:] = np.inf
+    a["wheel_inertia_kg_m2"][:] = 1.0  # padding: never divided into a torque (present = 0)
+    a["wheel_max_speed_rad_s"][:] = 1.0
+    mass = np.asarray(followers.mass_kg)
+    for i, (thr, whl, man) in enumerate(per):
+        pre = f"followers[{i}]"
+        if (thr or whl) and period is None:
+            raise ctx.fail(f"{pre}.{'thrusters' if thr else 'wheels'}",
+                           "thrusters and wheels are commanded at the control ticks: give control.period_s")
+        for j, t in enumerate(thr):
+            key = f"{pre}.thrusters[{j}]"
+            t = _read_table(ctx, key, t, "followers.thrusters")
+            _require(ctx, key, t, ("direction", "max_thrust_N"))
+            a["thruster_position_m"][i, j] = t["position_m"]
+            a["thruster_direction"][i, j] = _check_unit(ctx, f"{key}.direction", t["direction"], what="direction")
+            a["max_thrust_N"][i, j] = _positive(ctx, f"{key}.max_thrust_N", t["max_thrust_N"])
+            if t["isp_s"] is not None:
+                a["isp_s"][i, j] = _positive(ctx, f"{key}.isp_s", t["isp_s"])
+            elif props[i] is not None:
+                raise ctx.fail(f"{key}.isp_s", f"missing: {pre}.propellant_kg is given, so each thruster needs its "
+                                               "specific impulse")
+            a["min_on_time_s"][i, j] = _positive(ctx, f"{key}.min_on_time_s", t["min_on_time_s"], strict=False)
+            a["thruster_present"][i, j] = 1.0
+        for w, t in enumerate(whl):
+            key = f"{pre}.wheels[{w}]"
+            t = _read_table(ctx, key, t, "followers.wheels")
+            _require(ctx, key, t, ("axis", "inertia_kg_m2", "max_torque_Nm", "max_speed_rad_s"))
+            a["wheel_axis"][i, w] = _check_unit(ctx, f"{key}.axis", t["axis"], what="axis")
+            for k in ("inertia_kg_m2", "max_torque_Nm", "max_speed_rad_s"):
+                a[f"wheel_{k}"][i, w] = _positive(ctx, f"{key}.{k}", t[k])
+            if abs(t["speed_rad_s"]) > t["max_speed_rad_s"]:
+                raise ctx.fail(f"{key}.speed_rad_s", f"|speed| must be <= max_speed_rad_s = {t['max_speed_rad_s']!r}, "
+                                                     f"got {t['speed_rad_s']!r}")
+            a["wheel_speed_rad_s"][i, w] = t["speed_rad_s"]
+            a["wheel_present"][i, w] = 1.0
+        times = []
+        for m, t in enumerate(man):
+            key = f"{pre}.maneuvers[{m}]"
+            t = _read_table(ctx, key, t, "followers.maneuvers")
+            _require(ctx, key, t, ("t_s", "dv_m_s"))
+            _positive(ctx, f"{key}.t_s", t["t_s"], strict=False)
+            if not t["t_s"] <= duration_s:
+                raise ctx.fail(f"{key}.t_s", f"after the end of the run (simulation.duration_s = {duration_s!r})")
+            if t["frame"] not in FRAMES:
+                raise ctx.fail(f"{key}.frame", f"unknown frame {t['frame']!r} (known: {', '.join(FRAMES)})")
+            isp = t["isp_s"]
+            if isp is not None:
+                _positive(ctx, f"{key}.isp_s", isp)
+            elif thr and a["isp_s"][i, 0] < np.inf:
+                isp = float(a["isp_s"][i, 0])  # the follower's first thruster's (conventions.md)
+            times.append((t["t_s"], m, t["dv_m_s"], 1.0 if t["frame"] == "body" else 0.0,
+                          np.inf if isp is None else isp))
+        for slot, (ts, _, dv, body, isp) in enumerate(sorted(times, key=lambda x: (x[0], x[1]))):
+            a["maneuver_t_s"][i, slot] = ts
+            a["maneuver_dv_m_s"][i, slot] = dv
+            a["maneuver_body"][i, slot] = body
+            a["maneuver_isp_s"][i, slot] = isp
+        if props[i] is None:
+            a["propellant_kg"][i] = np.inf
+        else:
+            p = _positive(ctx, f"{pre}.propellant_kg", props[i], strict=False)
+            if not p < mass[i]:
+                raise ctx.fail(f"{pre}.propellant_kg", f"must be < {pre}.mass_kg = {mass[i]!r} (the mass includes "
+                                                       f"the propellant), got {p!r}")
+            a["propellant_kg"][i] = p
+        has_thr, has_whl = bool(thr), bool(whl)
+        torque_capable = has_thr and np.any(np.abs(np.cross(a["thruster_position_m"][i, : len(thr)],
+                                                            a["thruster_direction"][i, : len(thr)])) > 0.0)
+        a["torque_weight"][i] = 1.0 if (torque_capable and not has_whl) else 0.0
+        a["ideal_force"][i] = 0.0 if has_thr else 1.0
+        a["ideal_torque"][i] = 0.0 if (has_whl or torque_capable) else 1.0
+    a["fsw_max_thrust_N"], a["fsw_thruster_direction"] = a["max_thrust_N"].copy(), a["thruster_direction"].copy()
+    hardware = Hardware(**{k: _f64(v) for k, v in a.items()})
+    return FlightSoftware(
+        hardware=hardware, period_s=None if period is None else _f64(period), latency_s=_f64(latency),
+        level_on=_f64(l_on), level_off=_f64(l_off), modulator=modulator,
+        num_ticks=0 if period is None else num_ticks(duration_s, period))
+
+
+def _require(ctx: _Ctx, key: str, table: dict, names: tuple[str, ...]) -> None:
+    """Refuse a table of the file (read by :func:`_read_table`) without one of the keys ``names``."""
+    for name in names:
+        if table[name] is None:
+            raise ctx.fail(f"{key}.{name}", "missing")
+
 
 
 def _read_montecarlo(ctx: _Ctx, table, flight=None) -> MonteCarlo:
