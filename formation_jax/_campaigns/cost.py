@@ -19,6 +19,7 @@ from .._scenario import Scenario, Tuning, _require_x64
 from .._solve.adjoint import DiscreteAdjoint, final_state
 from .._solve.integrate import integrate
 from .._solve.ode import DEFAULT_SOLVER
+from .._solve.simulate import RELATIVE_HOOKS
 
 TRACKING_STEPS = 1024
 """The steps the default adjoint of :func:`tracking_cost` (and so of :func:`formation_jax.tune`) stores: about 8800 s
@@ -120,12 +121,13 @@ def _flight_vector_field(t, yc, args):
 
 
 def _flight_view(yc, params):
-    prm = params[0]
-    return yc[0], leader_kinematics(yc[0], prm), prm
+    """The relative model's view (:data:`formation_jax._solve.simulate.RELATIVE_HOOKS`) of the state with its cost,
+    ``params = (prm, weights, controller)``."""
+    return RELATIVE_HOOKS[0](yc[0], params[0])
 
 
 def _flight_kick(yc, dv_lvlh, params):
-    return eqx.tree_at(lambda y: y.v, yc[0], yc[0].v + dv_lvlh), yc[1]
+    return RELATIVE_HOOKS[1](yc[0], dv_lvlh, params[0]), yc[1]
 
 
 def _flight_cost(scenario: Scenario, prm, w, y0, *, solver, adjoint, max_steps, throw):

@@ -397,52 +397,58 @@ def _solve_shared(scenario: Scenario, inputs: DrawnInputs, solver, max_steps) ->
 
     sc = big
     ts = output_times(sc)
-    if scenario.flight is not None:  # the ticks and manoeuvres are common to the group: one loop for all of it
-        return _solve_shared_flight(scenario, inputs, big, prm, vector_field, norm, solver, max_steps)
+    y0, field, controller = initial_state(sc, prm), vector_field, diffrax.PIDController(
+        rtol=sc.simulation.rtol, atol=sc.simulation.atol, norm=norm)
+    plant, extra, inner = (lambda y: y), (lambda y: ()), solver
+    if scenario.flight is not None:  # the ticks, commands and burns are the group's own events: one loop for it
+        y0, field, controller, inner = _shared_loop(scenario, inputs, prm, y0, vector_field, controller, solver)
+        plant, extra = (lambda s: s[0]), (lambda s: (s[1].spent, s[1].delta_v))
     # the closest approach of every follower to the leader (no pairs across samples)
-    tracking = wrap(solver, lambda y: (y.p, y.v), S * n, between_followers=False)
+    tracking = wrap(inner, lambda y: (plant(y).p, plant(y).v), S * n, between_followers=False)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        diffrax.ODETerm(field),
         tracking,
         t0=jnp.zeros_like(sc.simulation.duration_s),
         t1=sc.simulation.duration_s,
         dt0=None,
-        y0=initial_state(sc, prm),
+        y0=y0,
         args=(prm, sc.control),
         # what the campaign keeps: p and the leader's anomaly at every output, the rest at the last one (saving every
         # state at every output cost 10 % of the solve)
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, y, args: (y.p, y.nu)),
-                                    diffrax.SubSaveAt(ts=ts[-1:], fn=lambda t, y, args: (y.v, y.q, y.w))],
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, y, args: (plant(y).p, plant(y).nu)),
+                                    diffrax.SubSaveAt(ts=ts[-1:], fn=lambda t, y, args: (
+                                        plant(y).v, plant(y).q, plant(y).w, *extra(y)))],
                               solver_state=True),
-        stepsize_controller=diffrax.PIDController(rtol=sc.simulation.rtol, atol=sc.simulation.atol, norm=norm),
+        stepsize_controller=controller,
         max_steps=sc.simulation.max_steps if max_steps is None else max_steps,
         throw=False,
     )
-    (p, nu), (v, q, w) = sol.ys
+    (p, nu), (v, q, w, *flight) = sol.ys
 
     def per_sample(x):  # (T, S n, k) -> (S, T, n, k)
         T = x.shape[0]
         return jnp.moveaxis(x.reshape((T, S, n) + x.shape[2:]), 1, 0)
 
+    spent = {} if not flight else dict(propellant=flight[0][-1].reshape(S, n), delta_v=flight[1][-1].reshape(S, n))
     return _Solved(p=per_sample(p), v=per_sample(v), q=per_sample(quat_canonical(q)), w=per_sample(w),
                    r_l=jnp.broadcast_to(orbit_radius(p_orbit, prm.e, nu), (S,) + nu.shape),
                    min_separation=jnp.sqrt(closest_approach(sol).d2).reshape(S, n),
                    result=jnp.broadcast_to(result_code(sol), (S,)),
-                   num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)))
+                   num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)), **spent)
 
 
-def _solve_shared_flight(scenario: Scenario, inputs: DrawnInputs, big: Scenario, prm, vector_field, norm, solver,
-                         max_steps) -> _Solved:
-    """:func:`_solve_shared` with flight software without thrusters or wheels (:func:`shared_stepping_refusal`):
-    the control ticks, the commands' starts and the manoeuvres (at their scenario times, whatever their drawn
-    $\Delta v$) are events of every sample at once, so the group's one solve steps to them as one formation does
-    (:mod:`formation_jax._flight.loop`); the group's error norm and frozen samples as without flight software."""
+def _shared_loop(scenario: Scenario, inputs: DrawnInputs, prm, y0, vector_field, controller, solver):
+    """What :func:`_solve_shared` integrates with flight software without thrusters or wheels
+    (:func:`shared_stepping_refusal`): the control ticks, the commands' starts and the manoeuvres (at their scenario
+    times, whatever their drawn $\\Delta v$) are events of every sample at once, so the group's one solve steps to
+    them as one formation does (:mod:`formation_jax._flight.loop`), with the group's error norm (on the plant's
+    state) and frozen samples as without flight software. Returns the initial state (after the events at
+    $t = 0$), the vector field, the step-size controller and the solver of the loop."""
     import diffrax
 
     from .._flight.loop import EventClip, FlightSolver, Loop
-    from .._solve.closest_approach import stage_loop_for, wrap
-    from .._solve.integrate import closest_approach
-    from .._solve.ode import DEFAULT_SOLVER, output_times, result_code
+    from .._solve.closest_approach import stage_loop_for
+    from .._solve.ode import DEFAULT_SOLVER
     from .._solve.simulate import RELATIVE_HOOKS
 
     S, n = inputs.mass_kg.shape
@@ -454,45 +460,14 @@ def _solve_shared_flight(scenario: Scenario, inputs: DrawnInputs, big: Scenario,
     if inputs.maneuver_dv_m_s is not None:  # each sample's drawn burns
         dv = inputs.maneuver_dv_m_s.reshape((S * n,) + hw.maneuver_dv_m_s.shape[1:])
         hw = eqx.tree_at(lambda h: h.maneuver_dv_m_s, hw, dv)
-    fsw = eqx.tree_at(lambda f: f.hardware, scenario.flight, hw)
-    T = big.simulation.duration_s
-    loop = Loop(fsw, T, *RELATIVE_HOOKS)
-    args = (prm, big.control)
-    y0 = initial_state(big, prm)
-    state0, _ = loop.process(jnp.zeros_like(T), (y0, loop.initial_memory(S * n, y0.p.dtype)), args)
-    inner = stage_loop_for(DEFAULT_SOLVER() if solver is None else solver, None)
-    tracking = wrap(FlightSolver(inner, loop), lambda s: (s[0].p, s[0].v), S * n, between_followers=False)
-    ts = output_times(big)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(loop.field(vector_field)),
-        tracking,
-        t0=jnp.zeros_like(T),
-        t1=T,
-        dt0=None,
-        y0=state0,
-        args=args,
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, s, a: (s[0].p, s[0].nu)),
-                                    diffrax.SubSaveAt(ts=ts[-1:], fn=lambda t, s, a: (s[0].v, s[0].q, s[0].w,
-                                                                                      s[1].spent, s[1].delta_v))],
-                              solver_state=True),
-        stepsize_controller=EventClip(diffrax.PIDController(rtol=big.simulation.rtol, atol=big.simulation.atol,
-                                                            norm=lambda e: norm(e[0])), loop),
-        max_steps=big.simulation.max_steps if max_steps is None else max_steps,
-        throw=False,
-    )
-    (p, nu), (v, q, w, spent, delta_v) = sol.ys
-
-    def per_sample(x):  # (T, S n, k) -> (S, T, n, k)
-        T_ = x.shape[0]
-        return jnp.moveaxis(x.reshape((T_, S, n) + x.shape[2:]), 1, 0)
-
-    p_orbit = prm.p_orbit
-    return _Solved(p=per_sample(p), v=per_sample(v), q=per_sample(quat_canonical(q)), w=per_sample(w),
-                   r_l=jnp.broadcast_to(orbit_radius(p_orbit, prm.e, nu), (S,) + nu.shape),
-                   min_separation=jnp.sqrt(closest_approach(sol).d2).reshape(S, n),
-                   result=jnp.broadcast_to(result_code(sol), (S,)),
-                   num_steps=jnp.broadcast_to(sol.stats["num_steps"], (S,)),
-                   propellant=spent[-1].reshape(S, n), delta_v=delta_v[-1].reshape(S, n))
+    loop = Loop(eqx.tree_at(lambda f: f.hardware, scenario.flight, hw), *RELATIVE_HOOKS)
+    state0, _ = loop.process(jnp.zeros((), y0.p.dtype), (y0, loop.initial_memory(S * n, y0.p.dtype)),
+                             (prm, scenario.control))
+    plant_norm = controller.norm
+    controller = EventClip(diffrax.PIDController(rtol=controller.rtol, atol=controller.atol,
+                                                 norm=lambda e: plant_norm(e[0])), loop)
+    inner = FlightSolver(stage_loop_for(DEFAULT_SOLVER() if solver is None else solver, None), loop)
+    return state0, loop.field(vector_field), controller, inner
 
 
 def _chunk_outputs(scenario: Scenario, inputs: DrawnInputs, s: _Solved, nominal_p) -> dict[str, jax.Array]:

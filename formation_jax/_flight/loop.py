@@ -122,10 +122,9 @@ class Loop(eqx.Module):
     FormationState`), the leader kinematics and the :class:`~formation_jax._models.relative.dynamics.ModelParams`
     of an engine state, what the engine's vector field gives its ``inputs``; ``kick(y, dv_lvlh (n, 3), params) ->
     y``: the state with each follower's velocity changed by ``dv_lvlh`` (LVLH components); ``model(params) ->
-    ModelParams``. ``duration_s``: the end of the run."""
+    ModelParams``."""
 
     fsw: FlightSoftware
-    duration_s: Float[Array, ""]
     view: Callable = eqx.field(static=True)
     kick: Callable = eqx.field(static=True)
     model: Callable = eqx.field(static=True)
@@ -339,9 +338,8 @@ class FlightSolver(DelegatingSolver):
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         inner, restart = solver_state
         jump = jnp.asarray(made_jump) | restart
-        y1, y_error, dense_info, inner, result = self.solver.step(
-            terms, t0, t1, y0, self._args(t0, y0, args), inner, jump)
         mode0 = self.loop.mode(t0, y0[1])
+        y1, y_error, dense_info, inner, result = self.solver.step(terms, t0, t1, y0, (args, mode0), inner, jump)
         y1, happened = self.loop.process(t1, y1, args)
         mode1 = self.loop.mode(t1, y1[1])
         changed = happened | jnp.any(mode1.thrust != mode0.thrust) | jnp.any(mode1.wheel != mode0.wheel)

@@ -128,7 +128,7 @@ def _integrate_flight(sc: Scenario, vector_field, y0, args, flight, *, t1, ts, s
         def kick(z, dv, p):
             return ravel_pytree(kick0(unravel(z), dv, p))[0]
 
-    loop = Loop(fsw, t1, view, kick, model)
+    loop = Loop(fsw, view, kick, model)
     dtype = jax.tree.leaves(y0)[0].dtype
     state0, _ = loop.process(jnp.zeros((), dtype), (y0, loop.initial_memory(n, dtype)), args)
     solver = FlightSolver(stage_loop_for(DEFAULT_SOLVER() if solver is None else solver, adjoint), loop)

@@ -10,7 +10,13 @@ import jax.numpy as jnp
 from .._io.trajectory import Trajectory
 from .._math.quaternion import quat_canonical
 from .._models.params import absolute_params, model_params
-from .._models.relative.dynamics import FormationState, formation_vector_field, initial_state, leader_track
+from .._models.relative.dynamics import (
+    FormationState,
+    formation_vector_field,
+    initial_state,
+    leader_kinematics,
+    leader_track,
+)
 from .._programs import cached_program
 from .._scenario import Scenario, _require_x64
 
@@ -58,8 +64,6 @@ _solve_cached = cached_program(_solve, "simulate")
 def _relative_view(y: FormationState, prm):
     """What the relative model's vector field gives its ``inputs``: the state itself, its leader kinematics and
     the parameters (the flight software's view, :class:`formation_jax._flight.loop.Loop`)."""
-    from .._models.relative.dynamics import leader_kinematics
-
     return y, leader_kinematics(y, prm), prm
 
 
